@@ -29,8 +29,8 @@ import numpy as np
 import scipy.fft
 import scipy.special
 import torch
-from numpy.lib.stride_tricks import sliding_window_view
 
+from aobook import _kernels
 from aobook._parallel import map_chunks
 from aobook.config import check_positive, check_range
 
@@ -204,6 +204,11 @@ class PeriodicScreens:
     cells, see :func:`_subharmonic_grid`). :meth:`sample` evaluates a window at
     arbitrary real-valued positions, wrapping around the periodic part.
 
+    Each screen draws its random numbers from its own ``torch.Generator``, seeded from
+    ``rng``: the complex Gaussian amplitudes of the independent half of its spectrum
+    (a real screen's spectrum is Hermitian), then those of its plane waves. A screen
+    therefore depends only on its seed, not on how many screens are made with it.
+
     Parameters
     ----------
     n_screens : int
@@ -215,59 +220,93 @@ class PeriodicScreens:
     r0, L0 : float
         Fried parameter (m, at 500 nm) and outer scale (m) of each screen.
     rng : numpy.random.Generator
-        Source of every random draw.
+        Source of the screens' seeds.
     subharmonics : bool, optional
         Add the subharmonic low-frequency part (default True).
+
+    Attributes
+    ----------
+    seeds : numpy.ndarray of int64, shape (n_screens,)
+        Seed of each screen's ``torch.Generator``.
+    sh_coeffs : numpy.ndarray of complex, shape (n_screens, k)
+        Complex amplitudes (rad) of the plane waves at ``sh_freqs`` (cycles/m, (k, 2)).
     """
 
     def __init__(self, n_screens, n, pixel_scale, r0, L0, rng, subharmonics=True):
         check_positive("r0", r0, "m")
         check_positive("L0", L0, "m")
         check_positive("pixel_scale", pixel_scale, "m")
-        self.n = int(n)
+        self.n = n = int(n)
         self.pixel_scale = float(pixel_scale)
-        df = 1.0 / (self.n * self.pixel_scale)
-        amp = np.sqrt(_fft_psd(self.n, self.pixel_scale, r0, L0)) * df
+        df = 1.0 / (n * self.pixel_scale)
+        amp = np.sqrt(_fft_psd(n, self.pixel_scale, r0, L0)) * df
         if subharmonics:  # the 3 x 3 lowest FFT cells go to the analytic part
             amp[np.ix_([-1, 0, 1], [-1, 0, 1])] = 0.0
-        shape = (n_screens, self.n, self.n)
-        re_part, im_part = rng.standard_normal(shape), rng.standard_normal(shape)
-        # sum_k c_k exp(2 pi i k.x) with c = (re + i im) amp: ifft2 times n^2, of which the
-        # real part is kept. It is the inverse FFT of the Hermitian part of c,
-        # (c(k) + conj c(-k)) / 2, so a real inverse FFT of its half spectrum gives it.
-        half = self.n // 2 + 1
-        neg = ((-np.arange(self.n)) % self.n)[:, None], ((-np.arange(half)) % self.n)[None, :]
-        amp_k, amp_neg = 0.5 * self.n**2 * amp[:, :half], 0.5 * self.n**2 * amp[neg]
-        herm = np.empty((n_screens, self.n, half), complex)
-        herm.real = re_part[:, :, :half] * amp_k + re_part[:, neg[0], neg[1]] * amp_neg
-        herm.imag = im_part[:, :, :half] * amp_k - im_part[:, neg[0], neg[1]] * amp_neg
-        del re_part, im_part
-        self.fft_part = scipy.fft.irfft2(herm, s=(self.n, self.n), workers=-1).astype(np.float32)
+        # phi(x) = Re sum_k c_k exp(2 pi i k.x), c = (a + i b) amp, is the inverse FFT (times
+        # n^2) of the Hermitian h(k) = (c(k) + conj c(-k)) / 2. On the half spectrum that a
+        # real inverse FFT reads, h(k) = (a + i b) amp n^2 / sqrt(2) has the same
+        # statistics; the columns kx = 0 and n/2 hold pairs (k, -k) themselves and are
+        # made Hermitian explicitly, with amplitude amp n^2.
+        half = n // 2 + 1
+        scale = n**2 * amp[:, :half] / math.sqrt(2.0)
+        self._self_paired = [0] + ([n // 2] if n % 2 == 0 else [])
+        scale[:, self._self_paired] *= math.sqrt(2.0)
         # cardinal B-spline coefficients of the periodic part, for sub-pixel sampling: the
-        # part's spectrum divided by the B-spline's (real and even, so still Hermitian)
-        prefilter = _spline_prefilter(self.n)
-        herm /= prefilter[:, None] * prefilter[None, :half]
-        self._spline = scipy.fft.irfft2(herm, s=(self.n, self.n), workers=-1).astype(np.float32)
-        del herm
+        # spectrum divided by the B-spline's (real and even, so still Hermitian)
+        prefilter = _spline_prefilter(n)
+        spline_scale = torch.from_numpy((scale / (prefilter[:, None] * prefilter[None, :half]))
+                                        .astype(np.float32))
+        self._neg = torch.from_numpy((-np.arange(n)) % n)
         if subharmonics:
-            freqs, cells, subharmonic = _subharmonic_grid(self.n, self.pixel_scale)
+            freqs, cells, subharmonic = _subharmonic_grid(n, self.pixel_scale)
             psd = np.where(subharmonic, _cell_psd(freqs[:, 0], freqs[:, 1], cells, r0, L0),
                            von_karman_psd(np.hypot(freqs[:, 0], freqs[:, 1]), r0, L0))
             sh_amp = np.sqrt(psd) * cells
-            k = len(freqs)
-            self.sh_coeffs = (rng.standard_normal((n_screens, k))
-                              + 1j * rng.standard_normal((n_screens, k))) * sh_amp
-            self.sh_freqs = freqs
         else:
-            self.sh_coeffs = np.zeros((n_screens, 0), complex)
-            self.sh_freqs = np.zeros((0, 2))
+            freqs, sh_amp = np.zeros((0, 2)), np.zeros(0)
+        self.sh_freqs = freqs
+        self.seeds = rng.integers(0, 2**63, size=n_screens)
+        self._spline = np.empty((n_screens, n, n), np.float32)
+        self.sh_coeffs = np.zeros((n_screens, len(freqs)), complex)
+
+        def make(start, stop):
+            for i in range(start, stop):
+                generator = torch.Generator().manual_seed(int(self.seeds[i]))
+                h = torch.view_as_complex(torch.randn((n, half, 2), generator=generator)) * spline_scale
+                for col in self._self_paired:
+                    h[:, col] = 0.5 * (h[:, col] + h[self._neg, col].conj())
+                self._spline[i] = torch.fft.irfft2(h, s=(n, n)).numpy()
+                if len(freqs):
+                    ab = torch.randn((len(freqs), 2), generator=generator, dtype=torch.float64).numpy()
+                    self.sh_coeffs[i] = (ab[:, 0] + 1j * ab[:, 1]) * sh_amp
+
+        map_chunks(make, n_screens, 1)
         # the plane waves on the grid of their distinct fx and fy (separable sampling)
         self._sh_fx, ix = np.unique(self.sh_freqs[:, 0], return_inverse=True)
         self._sh_fy, iy = np.unique(self.sh_freqs[:, 1], return_inverse=True)
         self._sh_grid = np.zeros((n_screens, len(self._sh_fy), len(self._sh_fx)), complex)
         np.add.at(self._sh_grid, (slice(None), iy, ix), self.sh_coeffs)
+        # the distinct fx as f = 0 and pairs (+f, -f), for the real form of the waves
+        fx = self._sh_fx
+        pos = np.flatnonzero(fx > 0)
+        neg = np.array([np.argmin(np.abs(fx + fx[p])) for p in pos], dtype=int)  # fx[neg] = -fx[pos]
+        self._fx_pairs = (np.flatnonzero(fx == 0), pos, neg)
 
-    def sample(self, screen_index, x0, y0, n_out):
+    @property
+    def fft_part(self):
+        """The periodic FFT part on its grid, shape (n_screens, n, n), float32.
+
+        Computed on demand from the spline coefficients: the B-spline's values at the
+        integers, applied as a circular filter along both axes, undo the prefilter.
+        """
+        offsets = np.arange(-((_SPLINE_DEGREE - 1) // 2), (_SPLINE_DEGREE - 1) // 2 + 1)
+        taps = _bspline(offsets.astype(float))
+        part = self._spline.astype(float)
+        for axis in (1, 2):
+            part = sum(t * np.roll(part, k, axis=axis) for k, t in zip(offsets, taps))
+        return part.astype(np.float32)
+
+    def sample(self, screen_index, x0, y0, n_out, out=None, add=False):
         """Evaluate ``n_out x n_out`` windows at sub-pixel positions.
 
         Parameters
@@ -278,44 +317,82 @@ class PeriodicScreens:
             Position of each window's first pixel in pixels (any real value; wraps).
         n_out : int
             Window side in pixels.
+        out : numpy.ndarray of float32, shape (m, n_out, n_out), optional
+            Write the windows here (C-contiguous) instead of into a new array.
+        add : bool, optional
+            Add the windows to ``out`` (for the layers of a profile).
 
         Returns
         -------
         numpy.ndarray, shape (m, n_out, n_out), float32
             Phase in rad at 500 nm; axis 1 is y, axis 2 is x.
         """
-        idx = np.asarray(screen_index)
+        idx = np.asarray(screen_index, dtype=np.int64)
         x0 = np.asarray(x0, dtype=float)
         y0 = np.asarray(y0, dtype=float)
-        out = np.empty((len(idx), n_out, n_out), np.float32)
+        shape = (len(idx), n_out, n_out)
+        if out is None:
+            if add:
+                raise ValueError("add=True needs an out array to add to")
+            out = np.empty(shape, np.float32)
+        elif out.shape != shape or out.dtype != np.float32 or not out.flags.c_contiguous:
+            raise ValueError(f"out must be a C-contiguous float32 array of shape {shape}; "
+                             f"got {out.dtype} {out.shape}")
+        ix, iy = np.floor(x0).astype(np.int64), np.floor(y0).astype(np.int64)
+        weight_x, weight_y = _spline_weights(x0 - ix), _spline_weights(y0 - iy)
+        lead = (weight_x.shape[1] - 2) // 2  # taps before the window's first pixel
+        first_col, first_row = (ix - lead) % self.n, (iy - lead) % self.n
+
+        if len(self.sh_freqs):
+            rhs, cols = self._plane_waves(x0, y0, idx, n_out)
+            ey = self._ey(n_out)
 
         def windows(start, stop):  # a batch of windows, in cache: spline part, then waves
             part = slice(start, stop)
-            out[part] = _cubic_window(self._spline, idx[part], x0[part], y0[part], n_out)
-            if self.sh_coeffs.shape[1]:
-                out[part] += self._subharmonic_window(idx[part], x0[part], y0[part], n_out)
+            _kernels.spline_windows(self._spline, idx[part], first_row[part], first_col[part],
+                                    weight_y[part], weight_x[part], out[part], add)
+            if len(self.sh_freqs):
+                rows = torch.matmul(ey, rhs[part])  # (b, n_out, kx)
+                torch.from_numpy(out[part]).view(-1, n_out).addmm_(rows.view(-1, rows.shape[-1]), cols)
 
         map_chunks(windows, len(idx), _CHUNK_WINDOWS)
         return out
 
-    def _subharmonic_window(self, idx, x0, y0, n_out):
-        # Re sum_k c_k exp(2 pi i (fx_k (x + x0) + fy_k (y + y0))), separable over the
-        # distinct fx, fy: Re[E_y G E_x^T] with G the coefficient grid times the window's
-        # shift phases, (n_out, ky) @ (m, ky, kx) @ (kx, n_out). The last product is one
-        # float32 matmul over the 2 kx real and imaginary parts of E_y G.
+    def _plane_waves(self, x0, y0, idx, n_out):
+        """The plane-wave part of windows as a low-rank product, ``(E @ rhs[w]) @ cols``.
+
+        ``Re sum_k c_k exp(2 pi i (fx_k (x + x0) + fy_k (y + y0)))`` is separable over the
+        distinct fx, fy: ``Re[E_y G E_x^T]``, with G the coefficient grid times the
+        window's shift phases and E_y = exp(2 pi i fy y) of shape (n_out, ky). The fx
+        come as 0 and pairs +-f, and ``G_+ e^{i 2 pi f x} + G_- e^{-i 2 pi f x} =
+        (G_+ + G_-) cos + i (G_+ - G_-) sin``: in the real basis of x functions
+        (1, cos 2 pi f x, sin 2 pi f x) the grid becomes H (ky, kx) and the window is
+        ``Re[E_y H] @ basis``, a real product of rank kx.
+
+        Returns
+        -------
+        rhs : torch.Tensor of float32, shape (m, 2 ky, kx)
+            ``[Re H; -Im H]``, so that ``rows = [Re E_y, Im E_y] @ rhs`` (:meth:`_ey`).
+        cols : torch.Tensor of float32, shape (kx, n_out)
+            The basis functions of x.
+        """
         fx_vals, fy_vals, ps = self._sh_fx, self._sh_fy, self.pixel_scale
         coords = np.arange(n_out) * ps
-        ex = np.exp(2j * np.pi * fx_vals[None, :] * coords[:, None])  # (n_out, kx)
-        ey = np.exp(2j * np.pi * fy_vals[None, :] * coords[:, None])  # (n_out, ky)
         grid = (self._sh_grid[idx] * np.exp(2j * np.pi * fy_vals * ps * y0[:, None])[:, :, None]
                 * np.exp(2j * np.pi * fx_vals * ps * x0[:, None])[:, None, :])  # (m, ky, kx)
-        rows = torch.matmul(torch.from_numpy(ey.astype(np.complex64)),
-                            torch.from_numpy(grid.astype(np.complex64)))  # (m, n_out, kx)
-        # [Re, Im] interleaved per wave, against [Re E_x, -Im E_x]
-        rhs = np.stack([ex.real, -ex.imag], axis=-1).reshape(n_out, 2 * len(fx_vals)).T
-        out = torch.view_as_real(rows).reshape(-1, 2 * len(fx_vals)) @ torch.from_numpy(
-            np.ascontiguousarray(rhs, dtype=np.float32))
-        return out.reshape(len(idx), n_out, n_out).numpy()
+        zero, pos, neg = self._fx_pairs
+        h = np.concatenate([grid[..., zero], grid[..., pos] + grid[..., neg],
+                            1j * (grid[..., pos] - grid[..., neg])], axis=-1)
+        # Re[E_y H] = [Re E_y, Im E_y] @ [Re H; -Im H]
+        rhs = np.concatenate([h.real, -h.imag], axis=1).astype(np.float32)  # (m, 2 ky, kx)
+        angle = 2 * np.pi * fx_vals[pos][:, None] * coords[None, :]
+        cols = np.concatenate([np.ones((len(zero), n_out)), np.cos(angle), np.sin(angle)])
+        return torch.from_numpy(rhs), torch.from_numpy(cols.astype(np.float32))
+
+    def _ey(self, n_out):
+        """[Re E_y, Im E_y] of :meth:`_plane_waves`, shape (n_out, 2 ky), float32."""
+        phase = 2 * np.pi * self._sh_fy[None, :] * (np.arange(n_out) * self.pixel_scale)[:, None]
+        return torch.from_numpy(np.concatenate([np.cos(phase), np.sin(phase)], axis=1).astype(np.float32))
 
 
 #: Degree of the B-spline that interpolates the periodic screens (odd).
@@ -345,43 +422,8 @@ def _spline_prefilter(n):
     return _bspline(0.0) + 2.0 * np.sum(_bspline(k)[:, None] * np.cos(k[:, None] * omega[None, :]), axis=0)
 
 
-#: Windows per internal batch of :func:`_cubic_window` and the subharmonics (in cache).
+#: Windows per internal batch of :meth:`PeriodicScreens.sample` (in cache).
 _CHUNK_WINDOWS = 16
-
-
-def _cubic_window(coeffs, idx, x0, y0, n_out):
-    """B-spline interpolation of periodic screens from their spline coefficients.
-
-    In batches of windows: each batch takes its (n_out + 5)^2 blocks as strided views of
-    periodically padded copies of the screens it uses, then applies the separable
-    6-tap filter in float32 (torch, in place).
-    """
-    n = coeffs.shape[-1]
-    ix, iy = np.floor(x0).astype(np.int64), np.floor(y0).astype(np.int64)
-    wx, wy = _spline_weights(x0 - ix), _spline_weights(y0 - iy)
-    n_taps = wx.shape[1]
-    size = n_out + n_taps - 1
-    first_row = (iy - (n_taps - 2) // 2) % n
-    first_col = (ix - (n_taps - 2) // 2) % n
-    out = np.empty((len(idx), n_out, n_out), np.float32)
-
-    def windows(start, stop):
-        part = slice(start, stop)
-        used, which = np.unique(idx[part], return_inverse=True)
-        padded = np.pad(coeffs[used], ((0, 0), (0, size - 1), (0, size - 1)), mode="wrap")
-        block = torch.from_numpy(sliding_window_view(padded, (size, size), axis=(1, 2))[
-            which.ravel(), first_row[part], first_col[part]])  # (b, n+5, n+5)
-        w_y, w_x = torch.from_numpy(wy[part]), torch.from_numpy(wx[part])
-        along_y = block[:, :n_out, :] * w_y[:, 0, None, None]
-        for k in range(1, n_taps):
-            along_y.addcmul_(block[:, k:k + n_out, :], w_y[:, k, None, None])
-        result = torch.from_numpy(out[part])
-        torch.mul(along_y[:, :, :n_out], w_x[:, 0, None, None], out=result)
-        for k in range(1, n_taps):
-            result.addcmul_(along_y[:, :, k:k + n_out], w_x[:, k, None, None])
-
-    map_chunks(windows, len(idx), _CHUNK_WINDOWS)
-    return out
 
 
 def phase_screen(n, pixel_scale, r0, L0, seed=None, subharmonics=True):
@@ -630,7 +672,7 @@ def phase_frames(profile, config, n_sequences, n_frames, seed=None, wind_speed=N
     extent = max(np.ptp(dx, axis=1).max(), np.ptp(dy, axis=1).max())
     n_screen = scipy.fft.next_fast_len(int(max(2 * n_pupil, n_pupil + 4 + math.ceil(extent))))
     n_screen = min(n_screen, max_screen_size)
-    out = np.zeros((n_sequences, n_frames, n_pupil, n_pupil), np.float32)
+    out = np.empty((n_sequences, n_frames, n_pupil, n_pupil), np.float32)
     seq_index = np.repeat(np.arange(n_sequences), n_frames)
     for layer, layer_r0 in enumerate(profile.layer_r0()):
         screens = PeriodicScreens(n_sequences, n_screen, pixel_scale, layer_r0, profile.L0, rng)
@@ -638,5 +680,5 @@ def phase_frames(profile, config, n_sequences, n_frames, seed=None, wind_speed=N
         # the pupil sees the screen at x - displacement: the layer moves along +direction
         x0 = (start[:, None, 0] - dx[:, :, layer]).ravel()
         y0 = (start[:, None, 1] - dy[:, :, layer]).ravel()
-        out += screens.sample(seq_index, x0, y0, n_pupil).reshape(out.shape)
+        screens.sample(seq_index, x0, y0, n_pupil, out=out.reshape(-1, n_pupil, n_pupil), add=layer > 0)
     return out

@@ -39,8 +39,9 @@ __all__ = [
 ]
 
 #: Bumped whenever a change to the simulator changes the slopes a seed gives, so that
-#: old caches are not reused.
-SIMULATOR_VERSION = 1
+#: old caches are not reused. 2: per-screen torch generators drawing the half spectrum,
+#: and the CPU detector's fused Poisson sampler.
+SIMULATOR_VERSION = 2
 
 
 @dataclass(frozen=True)

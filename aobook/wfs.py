@@ -24,6 +24,7 @@ import math
 import numpy as np
 import torch
 
+from aobook import _kernels
 from aobook._parallel import map_chunks
 from aobook.config import ARCSEC
 
@@ -42,7 +43,7 @@ __all__ = [
 PHASE_WAVELENGTH = 500e-9
 
 #: Frames per internal batch of :meth:`ShackHartmann.spots` (its intermediates stay in cache).
-_SPOT_FRAMES = 2
+_SPOT_FRAMES = 4
 
 
 def pupil_mask(config, oversample=1):
@@ -106,6 +107,41 @@ def _linear_resampling(n_in, n_out):
     mat[np.arange(n_out), lo] = 1 - w
     mat[np.arange(n_out), lo + 1] = w
     return mat
+
+
+def _noise_draws(expected, generator):
+    """The random numbers of :func:`aobook._kernels.detect` for these expected counts.
+
+    From ``generator``: one seed of a PCG64 ``numpy.random.Generator``, which draws the
+    uniform numbers (float64) and serves the rare pixels above the inversion range,
+    then the standard normal numbers of the read noise (float32, ``torch.randn``). They
+    are drawn in bulk, as vectorised array operations.
+
+    Returns
+    -------
+    exp_minus, uniform, normal : numpy.ndarray, shaped like ``expected``
+    rng : numpy.random.Generator
+    """
+    seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+    rng = np.random.Generator(np.random.PCG64(seed))
+    uniform = rng.random(expected.shape)
+    normal = torch.randn(expected.shape, generator=generator).numpy()
+    return torch.exp(-expected).numpy(), uniform, normal, rng
+
+
+def _bin_intensity(focal, k, out):
+    """``|E|^2`` of :meth:`ShackHartmann._spots`'s focal fields, binned k x k into ``out``.
+
+    ``focal`` (m, 2 k n, k n) has rows (re/im, b, V) and columns (a, U); ``out`` is
+    (m, n, n). On the CPU one fused pass (:func:`aobook._kernels.bin_intensity`);
+    elsewhere the square and the sums over (re/im, b) and over a as tensor operations.
+    """
+    n = out.shape[-1]
+    if focal.device.type == "cpu":
+        _kernels.bin_intensity(focal.numpy(), k, out.numpy())
+        return
+    rows = focal.square().view(-1, 2 * k, n * k * n).sum(dim=1).view(-1, n, k, n)
+    torch.sum(rows, dim=2, out=out)
 
 
 def thresholded_cog(images, threshold):
@@ -184,6 +220,10 @@ class ShackHartmann:
         self._photon_scale = config.photons_per_subap / (nfft**2 * nf**2)
         self.illumination = illum.ravel()[self._active_index]
         self.pixel_scale = config.det_pixel_scale  # arcsec per detector pixel
+        # detector pixel coordinates from the subaperture centre, flattened (y, x)
+        centred = np.arange(config.n_det_pix) - (config.n_det_pix - 1) / 2
+        self._coord_x = np.tile(centred, config.n_det_pix)
+        self._coord_y = np.repeat(centred, config.n_det_pix)
         self._init_dft(resample, amplitude, ramp_1d)
 
     def _init_dft(self, resample, amplitude, ramp_1d):
@@ -278,16 +318,16 @@ class ShackHartmann:
                                torch.sin(wfs_phase).mul_(self._amplitude).view(-1, nf)], dim=1)
             along_x = field @ self._dft_x  # (rows (b, y), (re/im, a, U))
             focal = torch.matmul(self._dft_y, along_x.view(-1, 2 * nf, nfft))  # (b, (re/im, b, V), (a, U))
-            # |E|^2 binned k x k: the sum over (re/im, b), then over a
-            rows = focal.square_().view(-1, 2 * k, n * nfft).sum(dim=1).view(m, self.n_subaps, n, k, n)
-            binned = out[start:start + m]
-            torch.add(rows[..., 0, :], rows[..., 1, :], out=binned)
-            for a in range(2, k):
-                binned.add_(rows[..., a, :])
+            _bin_intensity(focal, k, out[start:start + m].view(-1, n, n))
         return out
 
     def detect(self, spots, generator):
         """Add photon (Poisson) and read (Gaussian) noise, unless ``config.noise`` is False.
+
+        On the CPU, a fused kernel (:func:`aobook._kernels.detect`) draws exact Poisson
+        counts by inversion below a mean of 12 and by numpy's PTRS above, from numbers
+        drawn in bulk (:func:`_noise_draws`); on other devices ``torch.poisson`` and
+        ``torch.randn`` draw them.
 
         Parameters
         ----------
@@ -304,11 +344,18 @@ class ShackHartmann:
         """
         if not self.config.noise:
             return spots
-        counts = torch.poisson(spots, generator=generator)
-        if self.config.read_noise > 0:
-            counts.add_(torch.randn(spots.shape, generator=generator, device=spots.device),
-                        alpha=self.config.read_noise)
-        return counts
+        if spots.device.type != "cpu":
+            counts = torch.poisson(spots, generator=generator)
+            if self.config.read_noise > 0:
+                counts.add_(torch.randn(spots.shape, generator=generator, device=spots.device),
+                            alpha=self.config.read_noise)
+            return counts
+        expected = spots.to(torch.float32).contiguous().view(-1)
+        counts = torch.empty_like(expected)
+        exp_minus, uniform, normal, rng = _noise_draws(expected, generator)
+        _kernels.detect(expected.numpy(), exp_minus, uniform, normal, float(self.config.read_noise), rng,
+                        counts.numpy())
+        return counts.view(spots.shape)
 
     def measure(self, phase, seed=None, generator=None):
         """Slopes of a batch of phase frames, through spots, noise and the TCoG.
@@ -342,8 +389,15 @@ class ShackHartmann:
 
         def batch(start, stop):
             noise = torch.Generator(device=self.device).manual_seed(seeds[start // self.chunk_frames])
-            images = self.detect(self._spots(flat[start:stop]), noise)
-            cog = thresholded_cog(images, self.config.threshold) * self.pixel_scale
+            spots = self._spots(flat[start:stop])
+            images = self.detect(spots, noise)
+            if self.device.type == "cpu":  # the fused kernel
+                cog = torch.empty((*images.shape[:-2], 2))
+                _kernels.thresholded_cog(images.view(-1, images.shape[-1] ** 2).numpy(), self.config.threshold,
+                                         self._coord_x, self._coord_y, cog.view(-1, 2).numpy())
+            else:
+                cog = thresholded_cog(images, self.config.threshold)
+            cog *= self.pixel_scale
             out[start:stop, :self.n_subaps] = cog[..., 0].cpu().numpy()
             out[start:stop, self.n_subaps:] = cog[..., 1].cpu().numpy()
 

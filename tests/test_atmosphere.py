@@ -49,14 +49,36 @@ def test_noll_variances_kolmogorov():
         assert at.zernike_variance_von_karman(n, 1.0, 1.0, 1e12) == pytest.approx(noll, rel=5e-3)
 
 
-@pytest.mark.parametrize("n_screens, seed", [(100, 11)])
+@pytest.mark.parametrize("n_screens, seed", [(200, 11)])
 def test_structure_function_fast(n_screens, seed):
-    """100 screens of 256 px: within 5% of von Karman from 2 px to a quarter of the screen."""
+    """200 screens of 256 px: within 5% of von Karman from 2 px to a quarter of the screen.
+
+    At 64 px the mean of 100 screens scatters by about 2.5% from seed to seed (a few
+    low-frequency modes carry that separation), 200 screens by about 1.8%.
+    """
     n = 256
     separations = np.array([2, 4, 8, 16, 32, 64])
     measured = _structure_function(_screens(n_screens, n, seed), separations)
     ratio = measured / at.von_karman_structure_function(separations * PIXEL, R0, L0)
     assert np.all(np.abs(ratio - 1) < 0.05), ratio
+
+
+def test_fourier_power_of_every_grid_frequency():
+    """E|FFT(screen)(k)|^2 = n^4 sqrt(PSD)^2 df^2 at every frequency, within 5% on average.
+
+    The screens draw only the independent half of their Hermitian spectrum; the columns
+    kx = 0 and n/2, which hold both k and -k, are checked apart (4,000 screens of 32 px:
+    a bin's mean scatters by 1.6%).
+    """
+    n, pixel = 32, 0.15
+    screens = at.PeriodicScreens(4000, n, pixel, R0, L0, np.random.default_rng(0), subharmonics=False)
+    power = (np.abs(np.fft.fft2(screens.fft_part.astype(float))) ** 2).mean(axis=0)
+    expected = n**4 * at._fft_psd(n, pixel, R0, L0) / (n * pixel) ** 2
+    ratio = np.divide(power, expected, out=np.full_like(power, np.nan), where=expected > 0)
+    for name, part in [("kx = 0", ratio[:, 0]), ("kx = n/2", ratio[:, n // 2]),
+                       ("other columns", ratio[:, np.r_[1:n // 2, n // 2 + 1:n]])]:
+        assert np.nanmean(part) == pytest.approx(1.0, abs=0.01), name
+        assert np.nanmax(np.abs(part - 1)) < 0.08, name
 
 
 @pytest.mark.slow

@@ -65,11 +65,17 @@ def _noisy_images(config, n_frames, seed=0):
 
 @pytest.mark.parametrize("magnitude, paper_snr", [(10.0, 17.6), (8.0, 52.5)])
 def test_snr_from_photon_statistics(magnitude, paper_snr):
-    """Mean / std of the detected flux of a full subaperture is the paper's SNR within 5%."""
+    """Mean / std of the detected flux of a full subaperture is the paper's SNR within 5%.
+
+    16,000 noisy images of one fully illuminated subaperture: the sample variance
+    scatters by sqrt(2 / 16,000) = 1.1%, so the 5% tolerance is 4.5 standard errors.
+    """
     config = CONFIG.replace(magnitude=magnitude)
-    sh, spots, images = _noisy_images(config, 4000, seed=1)
+    sh = W.ShackHartmann(config)
     full = int(np.argmax(sh.illumination))
-    flux = images[:, full].sum(dim=(-2, -1)).double()
+    spots = sh.spots(np.zeros((1, N, N)))[:, full].expand(16000, -1, -1).contiguous()
+    images = sh.detect(spots, torch.Generator().manual_seed(1))
+    flux = images.sum(dim=(-2, -1)).double()
     measured = (flux.mean() / flux.std()).item()
     assert measured == pytest.approx(paper_snr, rel=0.05)
     assert W.wfs_snr(config) == pytest.approx(paper_snr, rel=0.05)
