@@ -136,12 +136,25 @@ def _bin_intensity(focal, k, out):
     (m, n, n). On the CPU one fused pass (:func:`aobook._kernels.bin_intensity`);
     elsewhere the square and the sums over (re/im, b) and over a as tensor operations.
     """
-    n = out.shape[-1]
     if focal.device.type == "cpu":
         _kernels.bin_intensity(focal.numpy(), k, out.numpy())
-        return
+    else:
+        _bin_intensity_tensors(focal, k, out)
+
+
+def _bin_intensity_tensors(focal, k, out):
+    """:func:`_bin_intensity` as tensor operations (any device)."""
+    n = out.shape[-1]
     rows = focal.square().view(-1, 2 * k, n * k * n).sum(dim=1).view(-1, n, k, n)
     torch.sum(rows, dim=2, out=out)
+
+
+def _detect_tensors(spots, read_noise, generator):
+    """Photon and read noise by ``torch.poisson`` and ``torch.randn`` (any device)."""
+    counts = torch.poisson(spots, generator=generator)
+    if read_noise > 0:
+        counts.add_(torch.randn(spots.shape, generator=generator, device=spots.device), alpha=read_noise)
+    return counts
 
 
 def thresholded_cog(images, threshold):
@@ -345,11 +358,7 @@ class ShackHartmann:
         if not self.config.noise:
             return spots
         if spots.device.type != "cpu":
-            counts = torch.poisson(spots, generator=generator)
-            if self.config.read_noise > 0:
-                counts.add_(torch.randn(spots.shape, generator=generator, device=spots.device),
-                            alpha=self.config.read_noise)
-            return counts
+            return _detect_tensors(spots, self.config.read_noise, generator)
         expected = spots.to(torch.float32).contiguous().view(-1)
         counts = torch.empty_like(expected)
         exp_minus, uniform, normal, rng = _noise_draws(expected, generator)
