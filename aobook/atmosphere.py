@@ -249,14 +249,14 @@ class PeriodicScreens:
         # made Hermitian explicitly, with amplitude amp n^2.
         half = n // 2 + 1
         scale = n**2 * amp[:, :half] / math.sqrt(2.0)
-        self._self_paired = [0] + ([n // 2] if n % 2 == 0 else [])
-        scale[:, self._self_paired] *= math.sqrt(2.0)
+        self_paired = [0] + ([n // 2] if n % 2 == 0 else [])
+        scale[:, self_paired] *= math.sqrt(2.0)
         # cardinal B-spline coefficients of the periodic part, for sub-pixel sampling: the
         # spectrum divided by the B-spline's (real and even, so still Hermitian)
         prefilter = _spline_prefilter(n)
         spline_scale = torch.from_numpy((scale / (prefilter[:, None] * prefilter[None, :half]))
                                         .astype(np.float32))
-        self._neg = torch.from_numpy((-np.arange(n)) % n)
+        minus_k = torch.from_numpy((-np.arange(n)) % n)
         if subharmonics:
             freqs, cells, subharmonic = _subharmonic_grid(n, self.pixel_scale)
             psd = np.where(subharmonic, _cell_psd(freqs[:, 0], freqs[:, 1], cells, r0, L0),
@@ -273,8 +273,8 @@ class PeriodicScreens:
             for i in range(start, stop):
                 generator = torch.Generator().manual_seed(int(self.seeds[i]))
                 h = torch.view_as_complex(torch.randn((n, half, 2), generator=generator)) * spline_scale
-                for col in self._self_paired:
-                    h[:, col] = 0.5 * (h[:, col] + h[self._neg, col].conj())
+                for col in self_paired:
+                    h[:, col] = 0.5 * (h[:, col] + h[minus_k, col].conj())
                 self._spline[i] = torch.fft.irfft2(h, s=(n, n)).numpy()
                 if len(freqs):
                     ab = torch.randn((len(freqs), 2), generator=generator, dtype=torch.float64).numpy()

@@ -46,7 +46,11 @@ def stabilisation_frame(wfe, tolerance=0.02, tail=0.5):
     int
         Frame index; ``n_frames`` if the WFE never settles.
     """
-    curve = np.nanmean(np.asarray(wfe), axis=0)
+    wfe = np.asarray(wfe, dtype=float)
+    valid = np.isfinite(wfe)
+    counts = valid.sum(axis=0)  # frames without a value in any sequence (e.g. frame 0) stay NaN
+    curve = np.divide(np.where(valid, wfe, 0.0).sum(axis=0), counts, out=np.full(wfe.shape[1], np.nan),
+                      where=counts > 0)
     settled = np.nanmean(curve[int(len(curve) * (1 - tail)):])
     outside = np.flatnonzero(~(np.abs(curve - settled) <= tolerance * settled))
     return int(outside[-1] + 1) if len(outside) else 0

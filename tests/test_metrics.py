@@ -1,5 +1,7 @@
 """Figures of merit."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -21,6 +23,12 @@ def test_stabilisation_frame():
     wfe = np.tile(curve, (3, 1))
     assert metrics.stabilisation_frame(wfe) == int(np.ceil(4 * np.log(100 / 4.0)))
     assert metrics.stabilisation_frame(np.full((2, 20), 5.0)) == 0
+    # a frame without a prediction in any sequence (NaN) counts as not settled, silently
+    wfe[:, 0] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert metrics.stabilisation_frame(wfe) == int(np.ceil(4 * np.log(100 / 4.0)))
+        assert metrics.stabilisation_frame(np.where(frames < 3, np.nan, 5.0)[None]) == 3
 
 
 def test_slope_error_in_mas():
