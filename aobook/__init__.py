@@ -6,7 +6,8 @@ Modules, in import order: :mod:`aobook.config`, :mod:`aobook.atmosphere`,
 :mod:`aobook.wfs`, :mod:`aobook.dm`, :mod:`aobook.loop`, :mod:`aobook.metrics`,
 :mod:`aobook.predictors`, :mod:`aobook.training`, :mod:`aobook.datasets`, then on top
 :mod:`aobook.plotting`, :mod:`aobook.book` (the chapters' setup cell) and
-:mod:`aobook.cli` (``python -m aobook``).
+:mod:`aobook.cli` (``python -m aobook``). Private: ``aobook._parallel`` (batches in
+threads) and ``aobook._kernels`` (the simulator's fused CPU kernels, compiled by numba).
 """
 
 from aobook.config import QUICK, SystemConfig, budget, run_mode

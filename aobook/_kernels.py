@@ -98,7 +98,7 @@ def thresholded_cog(images, threshold, coord_x, coord_y, out):
         out[s, 1] = sum_y / flux
 
 
-@numba.njit(fastmath=True, **_JIT)
+@numba.njit(**_JIT)
 def spline_windows(coeffs, screen_of, row0, col0, weight_y, weight_x, out, add):
     """Windows of periodic quintic B-spline screens, into ``out``.
 
@@ -164,7 +164,7 @@ def spline_windows(coeffs, screen_of, row0, col0, weight_y, weight_x, out, add):
                     o[j] = w0 * a[j] + w1 * a[j + 1] + w2 * a[j + 2] + w3 * a[j + 3] + w4 * a[j + 4] + w5 * a[j + 5]
 
 
-@numba.njit(fastmath=True, **_JIT)
+@numba.njit(**_JIT)
 def bin_intensity(focal, k, out):
     """Squared modulus of focal-plane fields, binned ``k x k`` to detector pixels.
 

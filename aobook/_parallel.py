@@ -29,14 +29,24 @@ _STATE = threading.local()
 os.register_at_fork(after_in_child=_POOLS.clear)
 
 
+def _warm_up():
+    """One small matrix product: BLAS initialises in this thread before any real work."""
+    torch.mm(torch.ones(8, 8), torch.ones(8, 8))
+
+
 def _single_threaded():
     torch.set_num_threads(1)
     _STATE.worker = True
+    _warm_up()
 
 
 def _pool(workers):
     with _LOCK:
         if workers not in _POOLS:
+            # BLAS (MKL) initialises lazily. A build once gave the first batch of one thread
+            # one-ulp different spots, which fits two new threads initialising it at once,
+            # so it is initialised here and in each thread before any batch
+            _warm_up()
             _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="aobook",
                                                  initializer=_single_threaded)
         return _POOLS[workers]
