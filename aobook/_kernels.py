@@ -1,19 +1,20 @@
 """Fused CPU kernels of the simulator (private), compiled by numba.
 
 The simulator's CPU hot spots are loops that touch each pixel a few times: the B-spline
-windows of the frozen-flow screens, and the detector noise with the thresholded centre
-of gravity. As chains of array operations they stream every intermediate through memory;
-here each is one pass over data that stays in the L1 cache. The kernels release the GIL,
-so that :func:`aobook._parallel.map_chunks` runs them side by side in threads.
+windows of the frozen-flow screens, the binning of the spots' focal-plane fields, and
+the detector noise and thresholded centre of gravity. As chains of array operations
+they stream every intermediate through memory; here each is one pass over data that
+stays in cache. The kernels release the GIL, so that :func:`aobook._parallel.map_chunks`
+runs them side by side in threads, and keep IEEE arithmetic (no fastmath), so that the
+result does not depend on memory alignment.
 
-Random numbers come from a ``numpy.random.Generator`` passed in by the caller; a kernel
-draws them in a fixed order (pixel by pixel), so the same generator state gives the
-same result. Compiled code is cached next to this file (numba's ``cache=True``).
+The detector's random numbers are drawn beforehand in bulk (uniform and normal arrays)
+and used pixel by pixel in a fixed order; a ``numpy.random.Generator`` passed in serves
+the few pixels whose mean is too high for inversion. The same numbers give the same
+result. Compiled code is cached next to this file (numba's ``cache=True``).
 """
 
 from __future__ import annotations
-
-import math
 
 import numba
 import numpy as np

@@ -14,7 +14,9 @@ The spot model follows Soapy: each subaperture's complex field is resampled from
 ``n_det_pix * fft_oversampling`` points (48), Fourier transformed, squared and binned
 ``fft_oversampling x fft_oversampling`` to the ``n_det_pix`` detector pixels (16).
 Everything is batched over frames and subapertures, in chunks of frames so that the FFT
-works in cache.
+works in cache. On the CPU the binning of the focal plane, the detector noise and the
+TCoG of :meth:`ShackHartmann.measure` are fused numba kernels (:mod:`aobook._kernels`),
+tested against the tensor versions here, which other devices use.
 """
 
 from __future__ import annotations
