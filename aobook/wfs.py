@@ -44,8 +44,10 @@ __all__ = [
 #: Wavelength at which phase is given, in m.
 PHASE_WAVELENGTH = 500e-9
 
-#: Frames per internal batch of :meth:`ShackHartmann.spots` (its intermediates stay in cache).
-_SPOT_FRAMES = 4
+#: Frames per internal batch of :meth:`ShackHartmann.spots`: each tensor call holds the GIL
+#: for a few microseconds, so fewer and larger calls let two threads overlap better (8 was
+#: the fastest of 2, 4, 8, 16 and 32 in benchmarks/simulator.py; the results are identical).
+_SPOT_FRAMES = 8
 
 
 def pupil_mask(config, oversample=1):
