@@ -64,7 +64,7 @@ def _train(args):
     import numpy as np
 
     from aobook.config import SystemConfig
-    from aobook.datasets import TrainingSetSpec, generate_slopes, training_arrays
+    from aobook.datasets import SIMULATOR_VERSION, TrainingSetSpec, generate_slopes, training_arrays
     from aobook.predictors import LSTMPredictor, save_predictor
     from aobook.training import TrainingRegime, train
 
@@ -83,6 +83,7 @@ def _train(args):
     result = train(model, inputs, targets, regime=regime, seed=args.seed, groups=groups,
                    checkpoint=checkpoint, device=args.device)
     metadata = {"config": {"system": config.to_dict(), "training_set": spec.__dict__,
+                           "simulator_version": SIMULATOR_VERSION,
                            "augmentation": "time reversal", "latency_frames": args.latency},
                 **result.metadata(),
                 "command": "python -m aobook train " + " ".join(args.argv)}
@@ -110,7 +111,7 @@ def _compare_regimes(args):
     import numpy as np
 
     from aobook.config import SystemConfig
-    from aobook.datasets import TrainingSetSpec, generate_slopes, training_arrays
+    from aobook.datasets import SIMULATOR_VERSION, TrainingSetSpec, generate_slopes, training_arrays
     from aobook.predictors import LSTMPredictor, predict_sequences
     from aobook.training import TrainingRegime, train
 
