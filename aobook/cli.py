@@ -111,7 +111,7 @@ def _compare_regimes(args):
     import numpy as np
 
     from aobook.config import SystemConfig
-    from aobook.datasets import SIMULATOR_VERSION, TrainingSetSpec, generate_slopes, training_arrays
+    from aobook.datasets import TrainingSetSpec, generate_slopes, training_arrays
     from aobook.predictors import LSTMPredictor, predict_sequences
     from aobook.training import TrainingRegime, train
 

@@ -12,11 +12,9 @@ from aobook.config import SystemConfig
 
 
 def _detect(expected, read_noise, seed):
-    expected = torch.as_tensor(expected, dtype=torch.float32).contiguous()
-    exp_minus, uniform, normal, rng = W._noise_draws(expected, torch.Generator().manual_seed(seed))
-    out = np.empty(expected.shape, np.float32)
-    _kernels.detect(expected.numpy(), exp_minus, uniform, normal, read_noise, rng, out)
-    return out
+    """Counts from the CPU detector (the fused kernel) for these expected photo-electrons."""
+    sh = W.ShackHartmann(SystemConfig().replace(read_noise=read_noise))
+    return sh.detect(torch.as_tensor(expected, dtype=torch.float32), torch.Generator().manual_seed(seed)).numpy()
 
 
 @pytest.mark.parametrize("mean", [0.02, 0.7, 4.0, 11.99, 12.0, 40.0, 300.0])
