@@ -12,14 +12,20 @@ train
     Generate (or reuse the cached) training slopes, train an LSTM predictor with a
     regime (``--regime cpu`` or ``--regime paper``), resumably, and save its weights and
     metadata.
+compare-recipes
+    Train the paper's network with each training recipe (none, unit-RMS scaling, the
+    change output, the auxiliary wind loss) for the same epochs on the same data, and
+    score each by test MSE, in the loop beside the linear predictors, and by a linear
+    probe of the wind from its hidden state.
 compare-regimes
     Train the paper's network with the paper's regime and with cheaper variants (batch
     512, loss on every step, 12 epochs) on a small training set, and compare their
     prediction MSE on unseen sequences: what the CPU regime costs in accuracy.
 evaluate
     Run shipped weights in the predictive loop on unseen test sequences and print the
-    mean RMS WFE of the zero-delay, delayed and predictive loops, sigma_pred and
-    sigma_BW; optionally save them as JSON.
+    mean RMS WFE of the zero-delay, delayed, predictive, wind-known linear and
+    wind-blind linear loops, then sigma_pred, sigma_BW and their ratio; optionally save
+    them as JSON.
 """
 
 from __future__ import annotations
@@ -29,12 +35,17 @@ import sys
 
 __all__ = ["main"]
 
+#: The command-line flags of the test protocol's parameters, for error messages.
+_PROTOCOL_FLAGS = {"n_sequences": "--sequences", "n_frames": "--frames", "start_frame": "--discard"}
+
 
 def _simulate(args):
     from aobook.atmosphere import single_layer
     from aobook.config import SystemConfig
+    from aobook.evaluation import check_protocol
     from aobook.loop import bandwidth_error, mean_wfe, simulate
 
+    check_protocol(args.sequences, args.frames, args.discard, latency_frames=2, names=_PROTOCOL_FLAGS)
     config = SystemConfig(magnitude=args.magnitude, frame_rate=args.frame_rate, noise=not args.noise_free)
     profile = single_layer(r0=args.r0, L0=args.L0, wind_speed=args.wind_speed,
                            wind_direction=args.wind_direction)
@@ -64,7 +75,13 @@ def _train(args):
     import numpy as np
 
     from aobook.config import SystemConfig
-    from aobook.datasets import SIMULATOR_VERSION, TrainingSetSpec, generate_slopes, training_arrays
+    from aobook.datasets import (
+        SIMULATOR_VERSION,
+        TrainingSetSpec,
+        generate_slopes,
+        training_arrays,
+        training_winds,
+    )
     from aobook.predictors import LSTMPredictor, save_predictor
     from aobook.training import TrainingRegime, train
 
@@ -78,10 +95,11 @@ def _train(args):
     slopes = generate_slopes(config, spec, device=args.device)
     inputs, targets = training_arrays(slopes, latency_frames=args.latency)
     groups = np.tile(np.arange(len(slopes)), 2)  # a sequence and its reversal stay together
-    model = LSTMPredictor(hidden=tuple(args.hidden), n_slopes=slopes.shape[-1], latency_frames=args.latency)
+    model = LSTMPredictor(hidden=tuple(args.hidden), n_slopes=slopes.shape[-1], latency_frames=args.latency,
+                          residual=regime.residual)
     checkpoint = args.checkpoint or f"{args.out}.checkpoint"
     result = train(model, inputs, targets, regime=regime, seed=args.seed, groups=groups,
-                   checkpoint=checkpoint, device=args.device)
+                   checkpoint=checkpoint, device=args.device, winds=training_winds(spec))
     metadata = {"config": {"system": config.to_dict(), "training_set": spec.__dict__,
                            "simulator_version": SIMULATOR_VERSION,
                            "augmentation": "time reversal", "latency_frames": args.latency},
@@ -149,50 +167,56 @@ def _compare_regimes(args):
     return 0
 
 
-def _finite_or_none(wfe):
-    """Mean WFE per frame (nm) as a JSON list; frames with no loop output become null."""
-    import numpy as np
+def _compare_recipes(args):
+    from aobook.recipes import compare_recipes
 
-    finite = np.isfinite(wfe)
-    counts = finite.sum(axis=0)
-    means = np.where(finite, wfe, 0.0).sum(axis=0) / np.maximum(counts, 1)
-    return [round(float(m), 2) if c else None for m, c in zip(means, counts)]
+    compare_recipes(args.save, names=args.recipes, n_sequences=args.sequences, n_test=args.test_sequences,
+                    epochs=args.epochs, hidden=tuple(args.hidden), n_loop=args.loop_sequences, seed=args.seed,
+                    command="python -m aobook compare-recipes " + " ".join(args.argv))
+    return 0
 
 
 def _evaluate(args):
-    import numpy as np
+    import time
 
     from aobook.atmosphere import single_layer
     from aobook.config import SystemConfig
-    from aobook.loop import OpenLoopAO, mean_wfe, simulate
-    from aobook.metrics import stabilisation_frame
-    from aobook.predictors import load_predictor, predict_sequences
+    from aobook.evaluation import check_protocol, score_predictors
+    from aobook.predictors import load_predictor, reference_predictors, sha256
 
     model, meta = load_predictor(args.weights, expected={"n_slopes": 72})
     latency = model.latency_frames
+    check_protocol(args.sequences, args.frames, args.discard, latency, names=_PROTOCOL_FLAGS)
+    t0 = time.perf_counter()
     config = SystemConfig(magnitude=args.magnitude)
-    system = OpenLoopAO(config)
-    result = simulate(config, single_layer(wind_speed=args.wind_speed, wind_direction=args.wind_direction),
-                      args.sequences, args.frames, seed=args.seed, latencies=(0, latency), system=system,
-                      predictors={"predictive": lambda s: predict_sequences(model, s)})
-    start = args.discard
-    wfe0 = mean_wfe(result.wfe["latency 0"], start)
-    wfe_delay = mean_wfe(result.wfe[f"latency {latency}"], start)
-    wfe_pred = mean_wfe(result.wfe["predictive"], start)
-    summary = {"weights": str(args.weights), "magnitude": args.magnitude, "wind_speed": args.wind_speed,
-               "wind_direction": args.wind_direction, "sequences": args.sequences, "frames": args.frames,
-               "seed": args.seed, "discard": start, "latency_frames": latency,
-               "wfe_zero_delay_nm": wfe0, "wfe_delayed_nm": wfe_delay, "wfe_predictive_nm": wfe_pred,
-               "sigma_pred_nm": float(np.sqrt(max(wfe_pred**2 - wfe0**2, 0.0))),
-               "sigma_bw_nm": float(np.sqrt(max(wfe_delay**2 - wfe0**2, 0.0))),
-               "stabilisation_frame": stabilisation_frame(result.wfe["predictive"]),
-               "wfe_per_frame_nm": {k: _finite_or_none(v) for k, v in result.wfe.items()},
-               "command": "python -m aobook evaluate " + " ".join(args.argv)}
-    for key in ("wfe_zero_delay_nm", "wfe_delayed_nm", "wfe_predictive_nm", "sigma_pred_nm", "sigma_bw_nm"):
-        print(f"{key}: {summary[key]:.1f}")
-    print(f"stabilisation_frame: {summary['stabilisation_frame']}")
+    predictors = {"predictive": model}
+    if not args.no_linear:
+        predictors.update(reference_predictors(config, args.wind_speed, args.wind_direction, latency))
+    scores = score_predictors(config, single_layer(wind_speed=args.wind_speed, wind_direction=args.wind_direction),
+                              predictors, args.sequences, args.frames, seed=args.seed, start_frame=args.discard,
+                              latency_frames=latency, progress=True)
+    summary = scores.summary()
+    lines = [(name, scores.mean(name), scores.sem(name)) for name in ("zero-delay", "delayed", *predictors)]
+    for name, mean, sem in lines:
+        print(f"mean RMS WFE after frame {args.discard}, {name}: {mean:.1f} +- {sem:.1f} nm")
+    sigma_pred, sigma_bw = scores.sigma("predictive"), scores.sigma("delayed")
+    print(f"sigma_pred: {sigma_pred:.1f} nm")
+    print(f"sigma_BW: {sigma_bw:.1f} nm")
+    print(f"sigma_pred / sigma_BW: {sigma_pred / sigma_bw:.3f}")
+    record = {"weights": str(args.weights), "weights_sha256": sha256(args.weights),
+              "weights_regime": meta.get("regime", {}).get("name"),
+              "magnitude": args.magnitude, "wind_speed": args.wind_speed, "wind_direction": args.wind_direction,
+              "sequences": args.sequences, "frames": args.frames, "seed": args.seed, "discard": args.discard,
+              "latency_frames": latency, **summary,
+              "linear": {name: p.metadata for name, p in predictors.items() if name != "predictive"},
+              "wall_time_s": round(time.perf_counter() - t0, 1),
+              "command": "python -m aobook evaluate " + " ".join(args.argv)}
+    if not args.no_linear:
+        diff, sem = scores.paired("predictive", "wind-blind linear")
+        record["predictive_minus_wind_blind_nm"] = {"mean": diff, "sem": sem}
+        print(f"predictive - wind-blind linear, per sequence: {diff:+.2f} +- {sem:.2f} nm")
     if args.save:
-        _write_json(args.save, summary)
+        _write_json(args.save, record)
     return 0
 
 
@@ -224,7 +248,8 @@ def _build_parser():
     tr.add_argument("--threshold", type=float, default=0.1, help="TCoG threshold (0.1)")
     tr.add_argument("--sequences", type=int, default=100_000,
                     help="training sequences before the reversal augmentation (100000, the paper's)")
-    tr.add_argument("--regime", default="cpu", help="training regime: cpu or paper (cpu)")
+    tr.add_argument("--regime", default="wind",
+                    help="training regime: wind (aobook's recipe), cpu or paper (wind)")
     tr.add_argument("--epochs", type=int, default=None, help="override the regime's number of epochs")
     tr.add_argument("--batch-size", type=int, default=None, help="override the regime's batch size")
     tr.add_argument("--loss-on", choices=("last", "all"), default=None,
@@ -247,6 +272,19 @@ def _build_parser():
     cr.add_argument("--seed", type=int, default=2020, help="seed of the data and the trainings (2020)")
     cr.add_argument("--save", default="data/results/regime-comparison.json", help="JSON output")
     cr.set_defaults(func=_compare_regimes)
+    rc = sub.add_parser("compare-recipes", help="what makes the LSTM learn the wind, each lever at one budget")
+    rc.add_argument("--recipes", nargs="+", default=["cpu", "scaled+change", "wind"],
+                    help="recipes to train, each adding levers: cpu, scaled, scaled+change, wind "
+                         "(cpu scaled+change wind)")
+    rc.add_argument("--sequences", type=int, default=2500, help="training sequences before reversal (2500)")
+    rc.add_argument("--test-sequences", type=int, default=500, help="unseen 30-frame test sequences (500)")
+    rc.add_argument("--epochs", type=int, default=16, help="epochs of every recipe (16)")
+    rc.add_argument("--hidden", type=int, nargs="+", default=[247, 226], help="LSTM sizes (247 226)")
+    rc.add_argument("--loop-sequences", type=int, default=200,
+                    help="100-frame loop test sequences per wind (200)")
+    rc.add_argument("--seed", type=int, default=2020, help="seed of the data and the trainings (2020)")
+    rc.add_argument("--save", default="data/results/recipe-comparison.json", help="JSON output")
+    rc.set_defaults(func=_compare_recipes)
     ev = sub.add_parser("evaluate", help="WFE of the predictive loop with saved weights")
     ev.add_argument("--weights", default="data/weights/mag10.pt", help="weights file")
     ev.add_argument("--magnitude", type=float, default=10.0, help="guide-star magnitude (10)")
@@ -254,7 +292,10 @@ def _build_parser():
     ev.add_argument("--wind-direction", type=float, default=0.0, help="wind direction in deg (0)")
     ev.add_argument("--sequences", type=int, default=1000, help="test sequences (1000, the paper's)")
     ev.add_argument("--frames", type=int, default=100, help="frames per sequence (100)")
-    ev.add_argument("--discard", type=int, default=12, help="frames left out before the means (12)")
+    ev.add_argument("--discard", type=int, default=30,
+                    help="first frame of the means (30, the paper's cut-off for sigma_pred)")
+    ev.add_argument("--no-linear", action="store_true",
+                    help="skip the wind-known and wind-blind linear reference loops")
     ev.add_argument("--seed", type=int, default=2026, help="seed of the test set, unseen in training (2026)")
     ev.add_argument("--save", default=None, help="write the figures to this JSON file")
     ev.set_defaults(func=_evaluate)

@@ -36,6 +36,7 @@ __all__ = [
     "cache_dir",
     "generate_slopes",
     "training_arrays",
+    "training_winds",
 ]
 
 #: Bumped whenever a change to the simulator changes the slopes a seed gives, so that
@@ -118,6 +119,40 @@ def _load_chunk(path, shape):
     return chunk if chunk.shape == shape and chunk.dtype == np.float32 else None
 
 
+def _draw_winds(spec):
+    """Wind speed (m/s) and direction (deg) of every sequence of a set, from its seed."""
+    n_chunks = -(-spec.n_sequences // spec.chunk_sequences)
+    rng = np.random.default_rng(np.random.SeedSequence(spec.seed).spawn(n_chunks + 1)[-1])
+    speeds = rng.uniform(*spec.wind_speed_range, spec.n_sequences)
+    directions = rng.uniform(*spec.wind_direction_range, spec.n_sequences)
+    return speeds, directions
+
+
+def training_winds(spec, augment=True):
+    """Wind vector of every sequence of :func:`generate_slopes`, in the order of :func:`training_arrays`.
+
+    The labels of the auxiliary wind loss: the simulator knows each training sequence's
+    wind, a telescope's telemetry would not. A time-reversed sequence is the same
+    turbulence blown the other way, so it carries the opposite vector.
+
+    Parameters
+    ----------
+    spec : TrainingSetSpec
+        The set (the same draws as :func:`generate_slopes` makes from its seed).
+    augment : bool
+        Append the reversed sequences' winds, as ``training_arrays(augment=True)`` does.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_sequences, 2) or (2 n_sequences, 2), float32
+        ``(v_x, v_y) = v (cos theta, sin theta)`` in m/s, theta the wind direction.
+    """
+    speeds, directions = _draw_winds(spec)
+    theta = np.deg2rad(directions)
+    winds = np.stack([speeds * np.cos(theta), speeds * np.sin(theta)], axis=-1).astype(np.float32)
+    return np.concatenate([winds, -winds]) if augment else winds
+
+
 def generate_slopes(config, spec=TrainingSetSpec(), cache=True, progress=True, device="cpu"):
     """Open-loop noisy slopes of random-wind single-layer sequences, streamed and cached.
 
@@ -157,9 +192,7 @@ def generate_slopes(config, spec=TrainingSetSpec(), cache=True, progress=True, d
         out = None
     else:
         out = np.empty((spec.n_sequences, spec.n_frames, wfs.n_slopes), np.float32)
-    rng = np.random.default_rng(np.random.SeedSequence(spec.seed).spawn(n_chunks + 1)[-1])
-    speeds = rng.uniform(*spec.wind_speed_range, spec.n_sequences)
-    directions = rng.uniform(*spec.wind_direction_range, spec.n_sequences)
+    speeds, directions = _draw_winds(spec)
     profile = single_layer(spec.r0, spec.L0)
     start = time.perf_counter()
     bar = tqdm(total=spec.n_sequences, desc="training slopes", unit="seq", disable=not progress)

@@ -172,8 +172,22 @@ class SimulationResult:
 
 
 def mean_wfe(wfe, start_frame=0):
-    """Mean RMS WFE (nm) over sequences and over frames from ``start_frame`` on, ignoring NaN."""
-    return float(np.nanmean(np.asarray(wfe)[..., start_frame:]))
+    """Mean RMS WFE (nm) over sequences and over frames from ``start_frame`` on, ignoring NaN.
+
+    Raises
+    ------
+    ValueError
+        If no finite value is left to average (no sequences, ``start_frame`` at or past
+        the last frame, or only frames before the loop's first correction), naming
+        ``start_frame`` and its range.
+    """
+    wfe = np.asarray(wfe)
+    n_frames = wfe.shape[-1] if wfe.ndim else 0
+    if not 0 <= int(start_frame) < max(n_frames, 1) or not np.isfinite(wfe[..., start_frame:]).any():
+        raise ValueError(f"start_frame = {start_frame} leaves nothing to average: allowed 0 to "
+                         f"{n_frames - 1} for {n_frames} frames, with at least one corrected frame "
+                         f"in {wfe.shape[0] if wfe.ndim > 1 else 0} sequences")
+    return float(np.nanmean(wfe[..., start_frame:]))
 
 
 def bandwidth_error(wfe_delayed, wfe_zero, start_frame=0):
@@ -250,6 +264,9 @@ def simulate(config, profile, n_sequences, n_frames, seed=0, latencies=(0, 1, 2)
     -------
     SimulationResult
     """
+    for name, value in (("n_sequences", n_sequences), ("n_frames", n_frames), ("chunk_sequences", chunk_sequences)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} = {value!r} must be an integer >= 1")
     system = system or OpenLoopAO(config)
     predictors = predictors or {}
     n_chunks = -(-n_sequences // chunk_sequences)

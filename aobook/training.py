@@ -21,15 +21,18 @@ oversubscribed); two threads win only on idle cores (about 1,170 samples/s).
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 from tqdm import tqdm
 
-from aobook.predictors import LSTMPredictor, _atomic_write, _mismatches
+from aobook.predictors.lstm import LSTMPredictor
+from aobook.predictors.storage import _atomic_write, _mismatches
 
 __all__ = [
     "PlateauSchedule",
@@ -78,6 +81,23 @@ class TrainingRegime:
     max_samples : int or None
         Use at most this many samples (train plus validation), drawn at random; ``None``
         uses them all.
+    loss_start_frame : int
+        With ``loss_on="all"``, the first time step whose output enters the loss (0:
+        every step). Later steps are those a loop keeps after the predictor settles.
+    normalise : bool
+        Scale inputs and outputs to unit RMS (:meth:`LSTMPredictor.set_scales` on the
+        training samples) and measure the training loss in those units.
+    residual : bool
+        Train a network whose output is the change from the last slopes
+        (``LSTMPredictor(residual=True)``); :func:`train` refuses a model that differs.
+    wind_weight : float
+        Weight of the auxiliary wind loss (0: none). A training-only linear head reads
+        the wind vector ``(v_x, v_y) / wind_scale`` of each sequence from the last LSTM's
+        output; its MSE, times ``wind_weight``, is added to the prediction loss.
+    wind_start_frame : int
+        First time step of the wind loss (the state needs a few frames to see the wind).
+    wind_scale : float
+        Wind speed (m/s) that maps to 1 in the head's target.
     """
 
     name: str = "paper"
@@ -90,6 +110,12 @@ class TrainingRegime:
     val_fraction: float = 0.1
     loss_on: str = "last"
     max_samples: int | None = None
+    loss_start_frame: int = 0
+    normalise: bool = False
+    residual: bool = False
+    wind_weight: float = 0.0
+    wind_start_frame: int = 5
+    wind_scale: float = 15.0
 
     def __post_init__(self):
         for key in ("epochs", "batch_size", "lr_patience"):
@@ -109,6 +135,16 @@ class TrainingRegime:
             raise ValueError(f"loss_on = {self.loss_on!r}; allowed: 'last', 'all'")
         if self.max_samples is not None and (not isinstance(self.max_samples, int) or self.max_samples < 2):
             raise ValueError(f"max_samples = {self.max_samples!r} must be an integer >= 2 or None")
+        for key in ("loss_start_frame", "wind_start_frame"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"{key} = {value!r} must be an integer >= 0")
+        if self.loss_start_frame and self.loss_on != "all":
+            raise ValueError(f"loss_start_frame = {self.loss_start_frame} needs loss_on = 'all'")
+        if not self.wind_weight >= 0.0:
+            raise ValueError(f"wind_weight = {self.wind_weight!r} must be >= 0")
+        if not self.wind_scale > 0.0:
+            raise ValueError(f"wind_scale = {self.wind_scale!r} must be > 0 (m/s)")
 
     @classmethod
     def paper(cls):
@@ -140,9 +176,23 @@ class TrainingRegime:
         return cls(name="cpu", epochs=10, batch_size=128, lr_patience=3, loss_on="all")
 
     @classmethod
+    def wind(cls):
+        """aobook's recipe: the CPU regime plus what makes the network learn the wind.
+
+        Inputs and outputs scaled to unit RMS, the output as a change from the last
+        slopes, the loss on frames 12-29 and an auxiliary loss on the wind vector of each
+        training sequence (weight 0.1, from frame 5), read by a training-only head from
+        the second LSTM's output. The network that is shipped and run has no wind input
+        and no head: the wind labels of the simulated training set only shape what its
+        hidden state carries. The ``training-regime`` chapter measures each lever.
+        """
+        return cls(name="wind", epochs=10, batch_size=128, lr_patience=3, loss_on="all", loss_start_frame=11,
+                   normalise=True, residual=True, wind_weight=0.1, wind_start_frame=5)
+
+    @classmethod
     def preset(cls, name):
-        """The regime called ``name``: ``"paper"`` or ``"cpu"``."""
-        presets = {"paper": cls.paper, "cpu": cls.cpu}
+        """The regime called ``name``: ``"paper"``, ``"cpu"`` or ``"wind"``."""
+        presets = {"paper": cls.paper, "cpu": cls.cpu, "wind": cls.wind}
         if name not in presets:
             raise ValueError(f"regime {name!r} unknown; allowed: {', '.join(presets)}")
         return presets[name]()
@@ -224,6 +274,9 @@ class TrainingResult:
     seed : int
     n_train, n_val : int
         Samples used for training and validation.
+    wind_head : torch.nn.Linear or None
+        The training-only head of the auxiliary wind loss (``None`` without it): last
+        LSTM output to ``(v_x, v_y) / regime.wind_scale``. Not part of the predictor.
     """
 
     history: list
@@ -234,6 +287,7 @@ class TrainingResult:
     seed: int
     n_train: int
     n_val: int
+    wind_head: nn.Module | None = None
 
     def metadata(self):
         """The training facts :func:`aobook.predictors.save_predictor` records."""
@@ -335,6 +389,18 @@ def _evaluate(model, inputs, targets, index, device, per_step):
     return sum_last / n, (sum_all / (n * inputs.shape[1]) if per_step else None)
 
 
+def _wind_rms(model, head, inputs, winds, index, device, start_frame):
+    """RMS error per component of the wind head on ``index``, in units of the wind scale."""
+    model.eval()
+    total = 0.0
+    with torch.no_grad():
+        for start in range(0, len(index), _EVAL_BATCH):
+            idx = index[start:start + _EVAL_BATCH]
+            _, features = model(inputs[idx].to(device), return_features=True)
+            total += torch.sum((head(features[:, start_frame:]) - winds[idx, None].to(device)) ** 2).item()
+    return math.sqrt(total / (len(index) * (inputs.shape[1] - start_frame) * 2))
+
+
 def _load_checkpoint(path, expected):
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
@@ -352,7 +418,7 @@ def _load_checkpoint(path, expected):
 
 
 def train(model, inputs, targets, regime=None, seed=0, groups=None, checkpoint=None, device=None,
-          progress=True, callback=None):
+          progress=True, callback=None, winds=None):
     """Train ``model`` in place with a regime, checkpointing and resuming every epoch.
 
     Parameters
@@ -385,6 +451,10 @@ def train(model, inputs, targets, regime=None, seed=0, groups=None, checkpoint=N
     callback : callable, optional
         Called as ``callback(record)`` with each epoch's history record, after the
         checkpoint is written.
+    winds : array, shape (N, 2), optional
+        Wind vector ``(v_x, v_y)`` of each sequence in m/s (time-reversed copies carry
+        the opposite wind; :func:`aobook.datasets.training_winds`). Needed when
+        ``regime.wind_weight > 0``; the result then also holds the trained wind head.
 
     Returns
     -------
@@ -402,11 +472,39 @@ def train(model, inputs, targets, regime=None, seed=0, groups=None, checkpoint=N
     per_step = regime.loss_on == "all"
     if per_step:
         _step_targets(inputs[:1], targets[:1], model.latency_frames)  # fail early if impossible
+        if regime.loss_start_frame >= inputs.shape[1]:
+            raise ValueError(f"loss_start_frame = {regime.loss_start_frame} must be below the "
+                             f"{inputs.shape[1]} input frames, or the loss is empty")
+    if model.residual != regime.residual:
+        raise ValueError(f"regime {regime.name!r} has residual = {regime.residual} but the model has "
+                         f"residual = {model.residual}; build LSTMPredictor(residual={regime.residual})")
+    head = None
+    if regime.wind_weight > 0.0:
+        if winds is None:
+            raise ValueError(f"regime {regime.name!r} has wind_weight = {regime.wind_weight}: pass winds, "
+                             f"the (N, 2) wind vector of each training sequence in m/s")
+        winds = _as_tensor(winds) / regime.wind_scale
+        if tuple(winds.shape) != (inputs.shape[0], 2):
+            raise ValueError(f"winds have shape {tuple(winds.shape)}; expected ({inputs.shape[0]}, 2)")
+        if regime.wind_start_frame >= inputs.shape[1]:
+            raise ValueError(f"wind_start_frame = {regime.wind_start_frame} must be below the "
+                             f"{inputs.shape[1]} input frames, or the wind loss is empty")
+        head = nn.Linear(model.hidden[-1], 2).to(device)
+        with torch.no_grad():
+            head.weight.normal_(0.0, 1.0 / math.sqrt(model.hidden[-1]),
+                                generator=torch.Generator().manual_seed(seed + 3))
+            head.bias.zero_()
     has_step_targets = targets.dim() == 3 or model.latency_frames == 1
     train_idx, val_idx = split_indices(inputs.shape[0], regime.val_fraction, seed, groups, regime.max_samples)
     train_idx, val_idx = torch.as_tensor(train_idx), torch.as_tensor(val_idx)
+    if regime.normalise:
+        sample = train_idx[torch.randperm(len(train_idx), generator=torch.Generator().manual_seed(seed + 4))[:4096]]
+        x = inputs[sample]
+        model.set_scales(x.to(device), _step_targets(x, targets[sample], model.latency_frames).to(device))
 
     trainable = [p for p in model.parameters() if p.requires_grad]
+    if head is not None:
+        trainable += list(head.parameters())
     optimiser = torch.optim.Adam(trainable, lr=regime.learning_rate, eps=1e-7)  # Keras' epsilon
     schedule = PlateauSchedule(regime.learning_rate, regime.lr_factor, regime.lr_patience,
                                regime.min_learning_rate)
@@ -419,6 +517,8 @@ def train(model, inputs, targets, regime=None, seed=0, groups=None, checkpoint=N
     if checkpoint is not None and Path(checkpoint).exists():
         state = _load_checkpoint(checkpoint, same_run)
         model.load_state_dict(state["model"])
+        if head is not None:
+            head.load_state_dict(state["wind_head"])
         optimiser.load_state_dict(state["optimiser"])
         schedule.load_state_dict(state["schedule"])
         shuffle_rng.set_state(state["shuffle_rng"])
@@ -439,11 +539,17 @@ def train(model, inputs, targets, regime=None, seed=0, groups=None, checkpoint=N
         for start in batches:
             idx = order[start:start + regime.batch_size]
             x, y = inputs[idx].to(device), targets[idx].to(device)
-            out = model(x, generator=dropout_rng)
+            out, features = model(x, generator=dropout_rng, return_features=True)
             if per_step:
-                loss = torch.mean((out - _step_targets(x, y, model.latency_frames)) ** 2)
+                error = (out - _step_targets(x, y, model.latency_frames))[:, regime.loss_start_frame:]
             else:
-                loss = torch.mean((out[:, -1] - _last_targets(y)) ** 2)
+                error = out[:, -1] - _last_targets(y)
+            if regime.normalise:
+                error = error / model.output_scale
+            loss = torch.mean(error**2)
+            if head is not None:
+                wind_error = head(features[:, regime.wind_start_frame:]) - winds[idx, None].to(device)
+                loss = loss + regime.wind_weight * torch.mean(wind_error**2)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
@@ -453,11 +559,15 @@ def train(model, inputs, targets, regime=None, seed=0, groups=None, checkpoint=N
         record = {"epoch": epoch + 1, "learning_rate": schedule.learning_rate,
                   "train_loss": loss_sum / len(order), "val_mse": val_mse, "val_mse_all": val_mse_all,
                   "wall_time_s": wall_before + time.perf_counter() - t0}
+        if head is not None:
+            record["val_wind_rms_m_s"] = _wind_rms(model, head, inputs, winds, val_idx, device,
+                                                   regime.wind_start_frame) * regime.wind_scale
         history.append(record)
         schedule.step(val_mse)
         if checkpoint is not None:
             state = {"format": _CHECKPOINT_FORMAT, "epoch": epoch + 1, **same_run,
                      "model": model.state_dict(), "optimiser": optimiser.state_dict(),
+                     "wind_head": None if head is None else head.state_dict(),
                      "schedule": schedule.state_dict(), "shuffle_rng": shuffle_rng.get_state(),
                      "dropout_rng": dropout_rng.get_state(), "history": history,
                      "wall_time_s": record["wall_time_s"]}
@@ -473,8 +583,11 @@ def train(model, inputs, targets, regime=None, seed=0, groups=None, checkpoint=N
     val_mse, _ = _evaluate(model, inputs, targets, val_idx, device, False)
     wall = history[-1]["wall_time_s"] if start_epoch == regime.epochs else wall_before + time.perf_counter() - t0
     model.eval()
+    if head is not None:
+        head.eval()
     return TrainingResult(history=history, train_mse=train_mse, val_mse=val_mse, wall_time_s=wall,
-                          regime=regime, seed=seed, n_train=len(train_idx), n_val=len(val_idx))
+                          regime=regime, seed=seed, n_train=len(train_idx), n_val=len(val_idx),
+                          wind_head=head)
 
 
 @dataclass(frozen=True)

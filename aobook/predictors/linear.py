@@ -1,0 +1,351 @@
+"""Linear (LMMSE) slope predictors: the yardsticks every network is judged against.
+
+A linear predictor of ``k`` frames ahead from ``n`` past frames is one matrix,
+
+``s_{t+k} ~ W^T [s_t, s_{t-1}, ..., s_{t-n+1}, 1]``,
+
+fitted by ridge least squares on slope sequences: the linear minimum-mean-square-error
+(LMMSE) predictor of the statistics those sequences hold. Two fits serve as reference
+lines wherever a predictor is scored (:func:`reference_predictors`):
+
+- **wind-known**: fitted on sequences with the test's own wind, the bound of what
+  knowing the atmosphere buys a linear filter;
+- **wind-blind**: fitted on the random-wind recipe the network is trained on (10-15 m/s,
+  0-360 deg, time-reversed copies), what a linear filter reaches without that knowledge.
+
+A network that learns nothing beyond second-order statistics averaged over winds lands
+on the wind-blind line; the paper's claim is that an LSTM does better.
+
+The history length ``n`` and the ridge are chosen on a validation split of the fitting
+sequences (:meth:`LinearPredictor.select`) and recorded in ``metadata``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["LinearPredictor", "reference_predictors", "wind_blind_spec", "wind_known_spec"]
+
+#: Sequences per block when accumulating the normal equations (bounded memory).
+_BLOCK = 256
+
+
+def _check_slopes(slopes, n_history, latency_frames):
+    slopes = np.asarray(slopes)
+    if slopes.ndim != 3:
+        raise ValueError(f"slopes have shape {slopes.shape}; expected (n_sequences, n_frames, n_slopes)")
+    if slopes.shape[0] < 1:
+        raise ValueError("slopes hold no sequences (n_sequences = 0); a fit needs at least one")
+    if slopes.shape[1] < n_history + latency_frames:
+        raise ValueError(f"sequences of {slopes.shape[1]} frames are too short for n_history = {n_history} "
+                         f"and latency_frames = {latency_frames} (need n_frames >= {n_history + latency_frames})")
+    return slopes
+
+
+def _lagged(block, n_history, latency_frames, first_target):
+    """Regressors ``[s_t, ..., s_{t-n+1}, 1]`` and targets ``s_{t+k}`` of a block of sequences."""
+    n_seq, n_time, n_slopes = block.shape
+    targets = np.arange(first_target, n_time)
+    now = targets - latency_frames
+    rows = np.concatenate([block[:, now - lag] for lag in range(n_history)]
+                          + [np.ones((n_seq, len(targets), 1))], axis=-1)
+    return rows.reshape(-1, n_history * n_slopes + 1), block[:, targets].reshape(-1, n_slopes)
+
+
+def _normal_equations(slopes, n_history, latency_frames, first_target=None):
+    """``X^T X``, ``X^T Y`` and the row count, in float64, accumulated block by block."""
+    first_target = n_history - 1 + latency_frames if first_target is None else first_target
+    n_slopes = slopes.shape[-1]
+    n_feat = n_history * n_slopes + 1
+    gram, cross, n_rows = np.zeros((n_feat, n_feat)), np.zeros((n_feat, n_slopes)), 0
+    for lo in range(0, slopes.shape[0], _BLOCK):
+        x, y = _lagged(np.asarray(slopes[lo:lo + _BLOCK], dtype=np.float64), n_history, latency_frames,
+                       first_target)
+        gram += x.T @ x
+        cross += x.T @ y
+        n_rows += len(x)
+    return gram, cross, n_rows
+
+
+def _solve(gram, cross, ridge):
+    """Ridge solution; ``ridge`` is relative to the mean diagonal of the slope block of ``gram``."""
+    n = len(gram)
+    penalty = ridge * np.trace(gram[:-1, :-1]) / (n - 1)
+    regularised = gram + penalty * np.diag(np.r_[np.ones(n - 1), 0.0])  # the constant is not shrunk
+    return np.linalg.solve(regularised, cross)
+
+
+class LinearPredictor:
+    """Ridge LMMSE predictor of ``s_{t+L}`` from the ``n_history`` last frames, streaming.
+
+    Build one with :meth:`fit` or :meth:`select`. It has the streaming interface of
+    :class:`~aobook.predictors.streaming.StreamingLSTM` (``reset``, ``step``,
+    ``get_state``, ``set_state``), so it plugs into
+    :func:`~aobook.predictors.streaming.predict_sequences`, the loop and the benchmarks.
+    Frames before the first measurement count as zero slopes (the state is zeroed at
+    the start of each sequence, as the LSTM's is).
+
+    Parameters
+    ----------
+    weights : numpy.ndarray, shape (n_history * n_slopes + 1, n_slopes)
+        Rows for ``s_t``, ``s_{t-1}``, ... (``n_slopes`` each), then the constant.
+    n_history : int
+        Past frames read per prediction.
+    latency_frames : int
+        Prediction horizon L in frames.
+    metadata : dict, optional
+        How the weights were fitted (ridge, sequences, selection table, ...).
+    dtype : {"float32", "float64"}
+        Arithmetic precision of :meth:`step`.
+
+    Attributes
+    ----------
+    n_slopes : int
+    batch_size : int
+        Sequences in the current batch (set by :meth:`reset`).
+    """
+
+    def __init__(self, weights, n_history, latency_frames=1, metadata=None, dtype="float32"):
+        if dtype not in ("float32", "float64"):
+            raise ValueError(f"dtype = {dtype!r}; allowed: 'float32', 'float64'")
+        weights = np.asarray(weights, dtype=np.float64)
+        self.n_history = int(n_history)
+        self.latency_frames = int(latency_frames)
+        if self.n_history < 1:
+            raise ValueError(f"n_history = {n_history!r} must be an integer >= 1")
+        if self.latency_frames < 1:
+            raise ValueError(f"latency_frames = {latency_frames!r} must be an integer >= 1")
+        if weights.ndim != 2 or weights.shape[0] != self.n_history * weights.shape[1] + 1:
+            raise ValueError(f"weights have shape {weights.shape}; expected (n_history * n_slopes + 1, n_slopes) "
+                             f"with n_history = {self.n_history}")
+        self.n_slopes = weights.shape[1]
+        self.weights = weights
+        self.metadata = dict(metadata or {})
+        self._dtype = np.dtype(dtype)
+        self._w = weights.astype(self._dtype)
+        self.reset(1)
+
+    @classmethod
+    def fit(cls, slopes, n_history=5, latency_frames=1, ridge=1e-4, dtype="float32"):
+        """Fit by ridge least squares on slope sequences.
+
+        Parameters
+        ----------
+        slopes : array, shape (n_sequences, n_frames, n_slopes)
+            Fitting sequences in arcsec (a memory map is read block by block). Every
+            frame from ``n_history - 1 + latency_frames`` on is a target.
+        n_history : int
+            Past frames per prediction.
+        latency_frames : int
+            Horizon in frames.
+        ridge : float
+            Tikhonov weight relative to the mean diagonal of the slopes' Gram matrix
+            (1e-4: a light touch that only tames the near-null directions).
+        dtype : {"float32", "float64"}
+            Precision of :meth:`step`.
+
+        Returns
+        -------
+        LinearPredictor
+        """
+        if not ridge >= 0.0:
+            raise ValueError(f"ridge = {ridge!r} must be >= 0")
+        slopes = _check_slopes(slopes, int(n_history), int(latency_frames))
+        gram, cross, n_rows = _normal_equations(slopes, int(n_history), int(latency_frames))
+        meta = {"n_history": int(n_history), "ridge": float(ridge), "latency_frames": int(latency_frames),
+                "n_sequences": int(slopes.shape[0]), "n_frames": int(slopes.shape[1]), "n_rows": int(n_rows)}
+        return cls(_solve(gram, cross, ridge), n_history, latency_frames, meta, dtype)
+
+    @classmethod
+    def select(cls, slopes, histories=(1, 2, 3, 5, 8), ridges=(1e-6, 1e-4, 1e-2), latency_frames=1,
+               val_fraction=0.2, seed=0, dtype="float32"):
+        """Choose the history and ridge on a validation split, then refit on everything.
+
+        Every candidate is fitted on the same training sequences with the same targets
+        (the frames from ``max(histories) - 1 + latency_frames`` on) and scored by its
+        one-step MSE on the held-out sequences; the best pair is refitted on all of
+        ``slopes``.
+
+        Parameters
+        ----------
+        slopes : array, shape (n_sequences, n_frames, n_slopes)
+            Fitting sequences in arcsec; at least two.
+        histories : sequence of int
+            Candidate history lengths.
+        ridges : sequence of float
+            Candidate relative ridges.
+        latency_frames : int
+            Horizon in frames.
+        val_fraction : float
+            Fraction of the sequences held out, in (0, 1).
+        seed : int
+            Seed of the split.
+        dtype : {"float32", "float64"}
+            Precision of :meth:`step`.
+
+        Returns
+        -------
+        LinearPredictor
+            Its ``metadata["selection"]`` lists every candidate's validation MSE
+            (arcsec^2).
+        """
+        histories = sorted({int(n) for n in histories})
+        if not histories or histories[0] < 1:
+            raise ValueError(f"histories = {histories!r} must be one or more integers >= 1")
+        if not ridges or any(not r >= 0.0 for r in ridges):
+            raise ValueError(f"ridges = {ridges!r} must be one or more numbers >= 0")
+        if not 0.0 < val_fraction < 1.0:
+            raise ValueError(f"val_fraction = {val_fraction!r} must be in (0, 1)")
+        n_max = histories[-1]
+        slopes = _check_slopes(slopes, n_max, int(latency_frames))
+        n_seq = slopes.shape[0]
+        n_val = int(round(val_fraction * n_seq))
+        if not 1 <= n_val < n_seq:
+            raise ValueError(f"cannot split {n_seq} sequences with val_fraction = {val_fraction}: "
+                             f"both sides need at least one")
+        order = np.random.default_rng(seed).permutation(n_seq)
+        val_idx, train_idx = np.sort(order[:n_val]), np.sort(order[n_val:])
+        first = n_max - 1 + int(latency_frames)
+        gram, cross, _ = _normal_equations(slopes[train_idx], n_max, int(latency_frames), first)
+        x_val, y_val = _lagged(np.asarray(slopes[val_idx], dtype=np.float64), n_max, int(latency_frames), first)
+        n_slopes = slopes.shape[-1]
+        table = []
+        for n in histories:
+            cols = np.r_[np.arange(n * n_slopes), n_max * n_slopes]     # the first n frames and the constant
+            sub_gram, sub_cross = gram[np.ix_(cols, cols)], cross[cols]
+            for ridge in ridges:
+                w = _solve(sub_gram, sub_cross, ridge)
+                mse = float(np.mean((x_val[:, cols] @ w - y_val) ** 2))
+                table.append({"n_history": n, "ridge": float(ridge), "val_mse": mse})
+        best = min(table, key=lambda row: row["val_mse"])
+        model = cls.fit(slopes, best["n_history"], latency_frames, best["ridge"], dtype)
+        model.metadata.update(selection=table, val_fraction=val_fraction, split_seed=seed,
+                              val_mse=best["val_mse"])
+        return model
+
+    def flop_per_frame(self):
+        """FLOP of one prediction, 2 per multiply-accumulate (the paper's convention)."""
+        return 2 * self.weights.shape[0] * self.n_slopes
+
+    def reset(self, batch_size=1):
+        """Zero the history for a new batch of sequences (call at every sequence start)."""
+        if int(batch_size) < 1:
+            raise ValueError(f"batch_size = {batch_size!r} must be a positive integer")
+        self.batch_size = int(batch_size)
+        self._x = np.zeros((self.batch_size, self.weights.shape[0]), self._dtype)
+        self._x[:, -1] = 1.0
+        self._y = np.zeros((self.batch_size, self.n_slopes), self._dtype)
+
+    def step(self, slopes):
+        """Read the measured frame t and predict ``s_{t + latency_frames}`` (arcsec).
+
+        Parameters
+        ----------
+        slopes : numpy.ndarray, shape (batch, n_slopes) or (n_slopes,)
+
+        Returns
+        -------
+        numpy.ndarray, the same shape, a fresh array
+        """
+        slopes = np.asarray(slopes)
+        squeeze = slopes.ndim == 1
+        x = slopes.reshape(1, -1) if squeeze else slopes
+        if x.shape != (self.batch_size, self.n_slopes):
+            raise ValueError(f"slopes have shape {slopes.shape}; expected ({self.batch_size}, {self.n_slopes}) "
+                             f"after reset({self.batch_size})")
+        m = self.n_slopes
+        self._x[:, m:self.n_history * m] = self._x[:, :(self.n_history - 1) * m].copy()
+        self._x[:, :m] = x
+        np.matmul(self._x, self._w, out=self._y)
+        return (self._y[0] if squeeze else self._y).copy()
+
+    def get_state(self):
+        """A copy of the history buffer."""
+        return self._x.copy()
+
+    def set_state(self, state):
+        """Restore a history returned by :meth:`get_state` (same batch size)."""
+        self._x[...] = state
+
+
+def wind_known_spec(wind_speed, wind_direction, n_sequences=1500, n_frames=60, seed=7001, r0=0.16, L0=25.0):
+    """The fitting set of a wind-known filter: every sequence at the test's own wind.
+
+    Parameters
+    ----------
+    wind_speed : float
+        m/s.
+    wind_direction : float
+        deg.
+    n_sequences, n_frames : int
+        Size of the fitting set (1,500 sequences of 60 frames).
+    seed : int
+        Seed of the set (never a test seed).
+    r0, L0 : float
+        Turbulence (m).
+
+    Returns
+    -------
+    aobook.datasets.TrainingSetSpec
+    """
+    from aobook.datasets import TrainingSetSpec
+
+    return TrainingSetSpec(n_sequences=n_sequences, n_frames=n_frames, wind_speed_range=(wind_speed, wind_speed),
+                           wind_direction_range=(wind_direction, wind_direction), r0=r0, L0=L0, seed=seed)
+
+
+def wind_blind_spec(n_sequences=1500, n_frames=60, seed=7002, r0=0.16, L0=25.0):
+    """The fitting set of a wind-blind filter: the network's random-wind recipe.
+
+    Wind speed uniform in 10-15 m/s and direction in 0-360 deg, as the paper's training
+    set (:class:`aobook.datasets.TrainingSetSpec`); the fit adds the time-reversed copies.
+    """
+    from aobook.datasets import TrainingSetSpec
+
+    return TrainingSetSpec(n_sequences=n_sequences, n_frames=n_frames, r0=r0, L0=L0, seed=seed)
+
+
+def reference_predictors(config, wind_speed, wind_direction, latency_frames=1, n_sequences=1500, n_frames=60,
+                         cache=True, progress=False):
+    """The wind-known and wind-blind linear predictors of one test scenario.
+
+    Both are chosen by :meth:`LinearPredictor.select` (history 1-8, ridge 1e-6 to 1e-2)
+    on sequences simulated with ``config`` (same WFS, noise and magnitude as the test):
+    the wind-known one on ``n_sequences`` at the test's wind, the wind-blind one on
+    ``n_sequences`` of the random-wind recipe and their time reversals. The slopes are
+    cached like training sets (:func:`aobook.datasets.generate_slopes`).
+
+    Parameters
+    ----------
+    config : aobook.config.SystemConfig
+        The test's system.
+    wind_speed, wind_direction : float
+        The test's wind (m/s, deg).
+    latency_frames : int
+        Horizon in frames.
+    n_sequences, n_frames : int
+        Size of each fitting set (1,500 of 60 frames).
+    cache : bool or path
+        Passed to :func:`aobook.datasets.generate_slopes`.
+    progress : bool
+        Show progress bars.
+
+    Returns
+    -------
+    dict
+        ``{"wind-known linear": LinearPredictor, "wind-blind linear": LinearPredictor}``,
+        each with its fitting set in ``metadata["fitting_set"]``.
+    """
+    from aobook.datasets import generate_slopes
+
+    out = {}
+    for name, spec, reverse in (
+            ("wind-known linear", wind_known_spec(wind_speed, wind_direction, n_sequences, n_frames), False),
+            ("wind-blind linear", wind_blind_spec(n_sequences, n_frames), True)):
+        slopes = np.asarray(generate_slopes(config, spec, cache=cache, progress=progress))
+        if reverse:
+            slopes = np.concatenate([slopes, slopes[:, ::-1]])
+        model = LinearPredictor.select(slopes, latency_frames=latency_frames)
+        model.metadata["fitting_set"] = {**spec.__dict__, "time_reversed_copies": reverse}
+        out[name] = model
+    return out

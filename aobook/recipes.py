@@ -1,0 +1,199 @@
+"""Training recipes measured side by side at one budget: what makes the LSTM learn the wind.
+
+:func:`compare_recipes` trains the paper's network once per recipe on the same training
+sequences, for the same epochs, and scores each on the same unseen sequences three
+ways:
+
+- the prediction MSE over frames 12-29 of 30-frame test sequences (arcsec^2);
+- in the loop, at given winds, against the zero-delay and delayed loops and the
+  wind-known and wind-blind linear predictors (:mod:`aobook.evaluation`);
+- a linear probe of the wind vector from the last LSTM's output at the last input
+  frame, fitted on half of the test sequences and scored on the other half: how much
+  of the wind the hidden state carries, whether or not the recipe asked for it.
+
+Results are written after every recipe, so an interrupted comparison resumes with the
+next one (``python -m aobook compare-recipes``; ``data/results/recipe-comparison.json``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from aobook.atmosphere import single_layer
+from aobook.config import SystemConfig
+from aobook.datasets import TrainingSetSpec, generate_slopes, training_arrays, training_winds
+from aobook.evaluation import score_predictors
+from aobook.loop import OpenLoopAO
+from aobook.predictors import LSTMPredictor, predict_sequences, reference_predictors
+from aobook.predictors.storage import _atomic_write
+from aobook.training import TrainingRegime, train
+
+__all__ = ["DEFAULT_RECIPES", "RECIPES", "compare_recipes", "recipe", "wind_probe"]
+
+#: The recipes compared, in order: each adds one lever to the one before it.
+RECIPES = ("cpu", "scaled", "scaled+change", "wind")
+#: The recipes the shipped comparison runs (``python -m aobook compare-recipes``).
+DEFAULT_RECIPES = ("cpu", "scaled+change", "wind")
+
+
+def recipe(name, epochs):
+    """The regime of a recipe of :data:`RECIPES`, trained for ``epochs``.
+
+    - ``"cpu"``: the previous shipped regime (loss on every step, arcsec units);
+    - ``"scaled"``: inputs and outputs at unit RMS, the loss on frames 12-29;
+    - ``"scaled+change"``: and the output as a change from the last slopes;
+    - ``"wind"``: and the auxiliary wind loss (:meth:`TrainingRegime.wind`).
+    """
+    wind = TrainingRegime.wind()
+    regimes = {
+        "cpu": TrainingRegime.cpu(),
+        "scaled": dataclasses.replace(wind, name="scaled", residual=False, wind_weight=0.0),
+        "scaled+change": dataclasses.replace(wind, name="scaled+change", wind_weight=0.0),
+        "wind": wind,
+    }
+    if name not in regimes:
+        raise ValueError(f"recipe {name!r} unknown; allowed: {', '.join(RECIPES)}")
+    return dataclasses.replace(regimes[name], epochs=int(epochs))
+
+
+def wind_probe(model, slopes, winds, frame=-1, ridge=1e-3):
+    """How well a ridge regression reads the wind vector off the last LSTM's output.
+
+    Parameters
+    ----------
+    model : LSTMPredictor
+    slopes : numpy.ndarray, shape (n, time, n_slopes)
+        Test sequences (arcsec); the first half fits the probe, the second scores it.
+    winds : numpy.ndarray, shape (n, 2)
+        Their wind vectors (m/s).
+    frame : int
+        Time step whose hidden output is read.
+    ridge : float
+        Ridge relative to the mean diagonal of the features' Gram matrix.
+
+    Returns
+    -------
+    dict
+        ``rms_m_s`` (RMS error per component on the scoring half, m/s), ``r2`` (the
+        fraction of the wind vector's variance explained) and ``rms_wind_m_s`` (the RMS of
+        the wind components themselves: the error of knowing nothing).
+    """
+    if len(slopes) < 4:
+        raise ValueError(f"a wind probe needs at least 4 test sequences, got {len(slopes)}")
+    model.eval()
+    with torch.no_grad():
+        _, features = model(torch.as_tensor(np.asarray(slopes, np.float32)), return_features=True)
+    x = features[:, frame].double().numpy()
+    x = np.concatenate([x, np.ones((len(x), 1))], axis=1)
+    half = len(x) // 2
+    gram = x[:half].T @ x[:half]
+    penalty = ridge * np.trace(gram) / len(gram)
+    w = np.linalg.solve(gram + penalty * np.eye(len(gram)), x[:half].T @ winds[:half])
+    err = x[half:] @ w - winds[half:]
+    centred = winds[half:] - winds[half:].mean(axis=0)
+    return {"rms_m_s": float(np.sqrt(np.mean(err**2))), "r2": float(1 - np.sum(err**2) / np.sum(centred**2)),
+            "rms_wind_m_s": float(np.sqrt(np.mean(winds[half:] ** 2)))}
+
+
+def compare_recipes(save, names=DEFAULT_RECIPES, n_sequences=2500, n_test=500, epochs=16, hidden=(247, 226),
+                    winds=((15.0, 0.0), (15.0, 45.0)), n_loop=200, seed=2020, test_seed=2026, command="",
+                    progress=True):
+    """Train the paper's network with each recipe on the same data and score them.
+
+    Parameters
+    ----------
+    save : str or Path
+        Results file, rewritten atomically after every recipe; recipes already in it with
+        the same scale are not retrained.
+    names : sequence of str
+        Recipes of :data:`RECIPES`.
+    n_sequences, n_test : int
+        Training sequences (before reversal) and unseen 30-frame test sequences, from one
+        magnitude-10 random-wind set of ``n_sequences + n_test`` sequences.
+    epochs : int
+        Epochs of every recipe (the same budget).
+    hidden : tuple of int
+        LSTM sizes (the paper's 247/226).
+    winds : sequence of (float, float)
+        Loop scenarios, (m/s, deg).
+    n_loop : int
+        Loop test sequences of 100 frames per scenario (means after frame 30).
+    seed, test_seed : int
+        Seed of the data and the trainings; seed of the loop test sequences.
+    command : str
+        The command line, recorded.
+    progress : bool
+        Show progress bars.
+
+    Returns
+    -------
+    dict
+        The record written to ``save``.
+    """
+    save = Path(save)
+    config = SystemConfig(magnitude=10.0)
+    spec = TrainingSetSpec(n_sequences=n_sequences + n_test, seed=seed)
+    scale = {"training_sequences": n_sequences, "samples_after_reversal": 2 * n_sequences, "test_sequences": n_test,
+             "epochs": epochs, "hidden": list(hidden), "magnitude": config.magnitude, "seed": seed,
+             "loop": {"winds": [list(w) for w in winds], "sequences": n_loop, "frames": 100, "start_frame": 30,
+                      "seed": test_seed},
+             "test_mse": "mean over frames 12-29 and slopes of the test sequences, arcsec^2"}
+    record = {"command": command, "scale": scale, "recipes": {}, "loop_references": {}}
+    if save.exists():
+        old = json.loads(save.read_text())
+        if old.get("scale") == scale:
+            record = old
+    slopes = np.asarray(generate_slopes(config, spec, progress=progress))
+    all_winds = training_winds(spec, augment=False)
+    pool, test, test_winds = slopes[:n_sequences], slopes[n_sequences:], all_winds[n_sequences:]
+    inputs, targets = training_arrays(pool)
+    pool_winds = np.concatenate([all_winds[:n_sequences], -all_winds[:n_sequences]])
+    groups = np.tile(np.arange(n_sequences), 2)
+    record["baselines"] = {"persistence_test_mse": float(np.mean((test[:, 11:-1] - test[:, 12:]) ** 2))}
+    system = OpenLoopAO(config)
+    references = {}
+    for speed, direction in winds:
+        references[(speed, direction)] = reference_predictors(config, speed, direction)
+
+    def write():
+        text = json.dumps(record, indent=1) + "\n"
+        _atomic_write(save, lambda tmp: Path(tmp).write_text(text))
+
+    for name in names:
+        if name in record["recipes"]:
+            continue
+        regime = recipe(name, epochs)
+        model = LSTMPredictor(tuple(hidden), residual=regime.residual, seed=seed)
+        t0 = time.perf_counter()
+        result = train(model, inputs, targets, regime, seed=seed, groups=groups, progress=progress,
+                       winds=pool_winds if regime.wind_weight > 0 else None)
+        wall = time.perf_counter() - t0
+        err = (predict_sequences(model, test) - test) ** 2
+        row = {"regime": regime.to_dict(), "wall_s": wall, "val_mse": result.val_mse,
+               "test_mse": float(err[:, 12:].mean()), "val_curve": [h["val_mse"] for h in result.history],
+               "wind_probe": wind_probe(model, test[:, :-1], test_winds), "loop": []}
+        for (speed, direction), refs in references.items():
+            scores = score_predictors(config, single_layer(wind_speed=speed, wind_direction=direction),
+                                      {"lstm": model, **refs}, n_loop, 100, seed=test_seed, start_frame=30,
+                                      system=system)
+            diff, sem = scores.paired("lstm", "wind-blind linear")
+            row["loop"].append({"wind_speed": speed, "wind_direction": direction,
+                                "means_nm": {k: scores.mean(k) for k in scores.wfe},
+                                "sigma_over_sigma_bw": scores.sigma("lstm") / scores.sigma("delayed"),
+                                "lstm_minus_wind_blind_nm": [diff, sem]})
+            record["loop_references"][f"{speed:g} m/s {direction:g} deg"] = {
+                k: scores.mean(k) for k in ("zero-delay", "delayed", "wind-known linear", "wind-blind linear")}
+        record["recipes"][name] = row
+        write()
+        if progress:
+            print(json.dumps({"recipe": name, "test_mse": row["test_mse"], "wall_s": round(wall),
+                              "sigma_ratio": [round(r["sigma_over_sigma_bw"], 3) for r in row["loop"]]}),
+                  flush=True)
+    write()
+    return record

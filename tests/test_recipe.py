@@ -1,0 +1,144 @@
+"""Tests of the wind recipe: unit-RMS scales, the change output, the auxiliary wind loss."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from aobook.datasets import TrainingSetSpec, training_winds
+from aobook.predictors import LSTMPredictor, StreamingLSTM, load_predictor, predict_sequences, save_predictor
+from aobook.predictors.storage import _FORMAT_VERSION
+from aobook.training import TrainingRegime, train
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _threads():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def blown(n=160, n_time=12, n_slopes=16, seed=0):
+    """Patterns drifting one slope per frame to the right or to the left, with their 'wind'."""
+    rng = np.random.default_rng(seed)
+    base = 0.2 * rng.standard_normal((n, n_slopes))
+    sign = rng.choice([-1, 1], n)
+    frames = np.stack([np.stack([np.roll(b, s * t) for t in range(n_time + 1)]) for b, s in zip(base, sign)])
+    frames += 0.01 * rng.standard_normal(frames.shape)
+    winds = np.stack([15.0 * sign, np.zeros(n)], axis=1)
+    return frames[:, :-1].astype(np.float32), frames[:, -1].astype(np.float32), winds.astype(np.float32)
+
+
+def scaled_model(seed=4, residual=True):
+    model = LSTMPredictor((12, 10), n_slopes=8, residual=residual, seed=seed, dtype=torch.float64).eval()
+    with torch.no_grad():
+        model.input_scale.copy_(torch.linspace(0.1, 0.4, 8, dtype=torch.float64))
+        model.output_scale.copy_(torch.linspace(0.02, 0.05, 8, dtype=torch.float64))
+    return model
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_streaming_folds_the_scales_and_the_change_output(backend):
+    model = scaled_model()
+    x = 0.3 * torch.randn(3, 10, 8, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        ref = model(x).numpy()
+        features = model.lstms[1](model.lstms[0](x / model.input_scale)[0])[0]
+        by_hand = (model.fc(features) * model.output_scale + x).numpy()
+    np.testing.assert_allclose(ref, by_hand, atol=1e-14)
+    stream = StreamingLSTM(model, dtype="float64", backend=backend)
+    stream.reset(3)
+    out = np.stack([np.asarray(stream.step(x[:, t].numpy())) for t in range(10)], axis=1)
+    assert np.max(np.abs(out - ref)) < 1e-12
+
+
+def test_untrained_change_output_starts_near_the_delayed_loop():
+    model = LSTMPredictor((12,), n_slopes=8, residual=True)
+    with torch.no_grad():
+        model.fc.weight.zero_()
+    slopes = np.random.default_rng(0).standard_normal((2, 6, 8)).astype(np.float32)
+    np.testing.assert_allclose(predict_sequences(model, slopes)[:, 1:], slopes[:, :-1], atol=1e-6)
+
+
+def test_set_scales_is_the_rms_per_slope():
+    model = LSTMPredictor((6,), n_slopes=3, residual=True)
+    x = torch.tensor([[[1.0, 2.0, 3.0]], [[-1.0, -2.0, 5.0]]])
+    y = torch.tensor([[[2.0, 2.0, 3.0]], [[-1.0, 0.0, 1.0]]])
+    model.set_scales(x, y)
+    np.testing.assert_allclose(model.input_scale.numpy(), [1.0, 2.0, np.sqrt(17.0)], rtol=1e-6)
+    np.testing.assert_allclose(model.output_scale.numpy(), [np.sqrt(0.5), np.sqrt(2.0), np.sqrt(8.0)], rtol=1e-6)
+    with pytest.raises(ValueError, match="zero in every training sample"):
+        model.set_scales(torch.zeros(2, 1, 3), y)
+
+
+def test_weights_keep_the_residual_flag_and_scales_and_old_files_load(tmp_path):
+    model = scaled_model().float()
+    save_predictor(tmp_path / "w.pt", model, {})
+    loaded, meta = load_predictor(tmp_path / "w.pt", expected={"residual": True})
+    assert meta["residual"] is True and loaded.residual
+    assert torch.equal(loaded.input_scale, model.input_scale) and torch.equal(loaded.output_scale, model.output_scale)
+    assert meta["n_parameters_keras"] == model.n_parameters("keras")   # the buffers are not parameters
+    with pytest.raises(ValueError, match="residual mismatch"):
+        load_predictor(tmp_path / "w.pt", expected={"residual": False})
+    # a version-1 file (before the scales) loads as the paper's network with unit scales
+    payload = torch.load(tmp_path / "w.pt", weights_only=True)
+    assert payload["format_version"] == _FORMAT_VERSION == 2
+    state = {k: v for k, v in payload["state_dict"].items() if not k.endswith("_scale")}
+    old = {k: v for k, v in payload.items() if k != "residual"} | {"format_version": 1, "state_dict": state}
+    torch.save(old, tmp_path / "old.pt")
+    (tmp_path / "old.json").write_text("{}")
+    loaded, _ = load_predictor(tmp_path / "old.pt")
+    assert not loaded.residual and torch.all(loaded.input_scale == 1) and torch.all(loaded.output_scale == 1)
+
+
+def test_wind_regime_refuses_what_it_cannot_train():
+    inputs, targets, winds = blown(n=20)
+    regime = dataclasses.replace(TrainingRegime.wind(), epochs=1, loss_start_frame=2, wind_start_frame=2)
+    with pytest.raises(ValueError, match="pass winds"):
+        train(LSTMPredictor((8,), n_slopes=16, residual=True), inputs, targets, regime, progress=False)
+    with pytest.raises(ValueError, match="residual = False"):
+        train(LSTMPredictor((8,), n_slopes=16), inputs, targets, regime, winds=winds, progress=False)
+    with pytest.raises(ValueError, match=r"winds have shape \(20, 3\)"):
+        train(LSTMPredictor((8,), n_slopes=16, residual=True), inputs, targets, regime,
+              winds=np.zeros((20, 3)), progress=False)
+    with pytest.raises(ValueError, match="loss_start_frame = 12"):
+        train(LSTMPredictor((8,), n_slopes=16, residual=True), inputs, targets,
+              dataclasses.replace(regime, loss_start_frame=12), winds=winds, progress=False)
+    with pytest.raises(ValueError, match="needs loss_on = 'all'"):
+        TrainingRegime(loss_start_frame=3)
+    with pytest.raises(ValueError, match="wind_weight"):
+        TrainingRegime(wind_weight=-1.0)
+
+
+def test_auxiliary_head_learns_the_wind_and_is_not_part_of_the_predictor(tmp_path):
+    inputs, targets, winds = blown()
+    regime = dataclasses.replace(TrainingRegime.wind(), epochs=10, batch_size=16, learning_rate=1e-2,
+                                 loss_start_frame=2, wind_start_frame=2, wind_weight=1.0)
+    model = LSTMPredictor((16,), n_slopes=16, residual=True, seed=1)
+    result = train(model, inputs, targets, regime, seed=0, winds=winds, checkpoint=tmp_path / "c.pt",
+                   progress=False)
+    rms = [h["val_wind_rms_m_s"] for h in result.history]
+    assert rms[-1] < 0.5 * 15.0 and rms[-1] < rms[0]      # knowing nothing gives 15 m/s
+    assert result.wind_head is not None and result.wind_head.out_features == 2
+    assert model.n_parameters("keras") == LSTMPredictor((16,), n_slopes=16).n_parameters("keras")
+    assert np.all(model.input_scale.numpy() > 0) and not np.all(model.input_scale.numpy() == 1)
+    # resuming the finished run restores the head with the network
+    again = LSTMPredictor((16,), n_slopes=16, residual=True, seed=1)
+    rerun = train(again, inputs, targets, regime, seed=0, winds=winds, checkpoint=tmp_path / "c.pt",
+                  progress=False)
+    assert torch.equal(rerun.wind_head.weight, result.wind_head.weight)
+
+
+def test_training_winds_follow_the_sets_draws_and_reverse_with_time():
+    spec = TrainingSetSpec(n_sequences=50, seed=3)
+    winds = training_winds(spec)
+    assert winds.shape == (100, 2) and winds.dtype == np.float32
+    np.testing.assert_array_equal(winds[50:], -winds[:50])
+    speed = np.hypot(*winds[:50].T)
+    assert np.all((speed >= 10.0 - 1e-4) & (speed <= 15.0 + 1e-4))
+    np.testing.assert_array_equal(training_winds(spec, augment=False), winds[:50])
+    fixed = training_winds(TrainingSetSpec(n_sequences=4, wind_speed_range=(12.0, 12.0),
+                                           wind_direction_range=(90.0, 90.0)), augment=False)
+    np.testing.assert_allclose(fixed, [[0.0, 12.0]] * 4, atol=1e-5)
