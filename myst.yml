@@ -52,6 +52,7 @@ project:
     - file: book/correction.md
     - file: book/training-data.md
     - file: book/lstm.md
+    - file: book/training-regime.md
 site:
   # Jupyter Book 2's theme is fetched from the network at build time. Offline, the
   # Makefile builds a scratch copy of the project whose template is the local

@@ -211,10 +211,9 @@ def _evaluate(args):
               "linear": {name: p.metadata for name, p in predictors.items() if name != "predictive"},
               "wall_time_s": round(time.perf_counter() - t0, 1),
               "command": "python -m aobook evaluate " + " ".join(args.argv)}
-    if not args.no_linear:
-        diff, sem = scores.paired("predictive", "wind-blind linear")
-        record["predictive_minus_wind_blind_nm"] = {"mean": diff, "sem": sem}
-        print(f"predictive - wind-blind linear, per sequence: {diff:+.2f} +- {sem:.2f} nm")
+    for reference in ("delayed", "zero-delay", *(() if args.no_linear else ("wind-blind linear",))):
+        diff, sem = scores.paired("predictive", reference)
+        print(f"predictive - {reference}, per sequence: {diff:+.2f} +- {sem:.2f} nm")
     if args.save:
         _write_json(args.save, record)
     return 0

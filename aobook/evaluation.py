@@ -113,7 +113,13 @@ class LoopScores:
         return float(np.mean(diff)), sem
 
     def summary(self):
-        """A JSON-serialisable record: per loop the mean, its error, sigma and per-frame curves."""
+        """A JSON-serialisable record of every loop and every pair of loops.
+
+        ``loops[name]`` holds the mean (nm), its standard error, sigma, sigma / sigma_BW,
+        the per-frame means and standard errors and the stabilisation frame;
+        ``paired["a - b"]`` the mean per-sequence difference of two loops and its
+        standard error (nm), for every ordered pair.
+        """
         sigma_bw = self.sigma("delayed")
         loops = {}
         for name, wfe in self.wfe.items():
@@ -127,7 +133,8 @@ class LoopScores:
                 "per_frame_sem_nm": [None if not (np.isfinite(v) and c > 1) else round(float(v), 3)
                                      for v, c in zip(_standard_error(wfe), counts)],
                 "stabilisation_frame": stabilisation_frame(wfe)}
-        return {"start_frame": self.start_frame, "latency_frames": self.latency_frames,
+        paired = {f"{a} - {b}": list(self.paired(a, b)) for a in self.wfe for b in self.wfe if a != b}
+        return {"start_frame": self.start_frame, "latency_frames": self.latency_frames, "paired": paired,
                 "n_sequences": int(next(iter(self.wfe.values())).shape[0]),
                 "n_frames": int(next(iter(self.wfe.values())).shape[1]), "sigma_bw_nm": sigma_bw, "loops": loops}
 

@@ -38,7 +38,8 @@ __all__ = [
 ]
 
 #: Colour of each correction loop (Okabe-Ito palette). ``linear`` is for the linear
-#: predictors of the later chapters, ``two-step`` for the LSTM applied twice.
+#: predictors of the later chapters, ``two-step`` for the LSTM applied twice, and the
+#: two reference lines of :func:`aobook.predictors.reference_predictors` have their own.
 LOOP_COLORS = {
     "zero-delay": "#0072B2",   # blue
     "delayed": "#D55E00",      # vermillion
@@ -46,6 +47,8 @@ LOOP_COLORS = {
     "linear": "#CC79A7",       # reddish purple
     "two-step": "#E69F00",     # orange
     "open-loop": "#7F7F7F",    # grey: the uncorrected phase
+    "wind-known-linear": "#CC79A7",   # reddish purple: the linear filter fitted on the test's wind
+    "wind-blind-linear": "#56B4E9",   # sky blue: the linear filter fitted on random winds
 }
 
 #: Line style of each loop, so that the figures also read in grey scale.
@@ -56,6 +59,8 @@ LOOP_LINESTYLES = {
     "linear": "-.",
     "two-step": ":",
     "open-loop": "-",
+    "wind-known-linear": ":",
+    "wind-blind-linear": "-.",
 }
 
 #: Legend label of each loop.
@@ -66,6 +71,8 @@ LOOP_LABELS = {
     "linear": "predictive (linear)",
     "two-step": "two-step LSTM",
     "open-loop": "uncorrected",
+    "wind-known-linear": "linear, wind-known",
+    "wind-blind-linear": "linear, wind-blind",
 }
 
 #: The rcParams that :func:`set_style` applies: readable sizes, constrained layout,

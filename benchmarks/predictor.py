@@ -1,4 +1,4 @@
-"""Benchmark of the LSTM predictor: streaming latency per frame and training throughput.
+"""Benchmark of the slope predictors: streaming latency per frame and training throughput.
 
 Prints ratios, asserts nothing. Run from the repository root::
 
@@ -9,7 +9,9 @@ Prints ratios, asserts nothing. Run from the repository root::
 Streaming: microseconds per frame at batch 1 on the CPU for the fused
 :class:`aobook.predictors.StreamingLSTM` (its matrix products through torch or NumPy,
 and its torch backend), for ``torch.lstm_cell`` and for ``torch.nn.LSTM`` called once
-per frame with its state carried over, against the 6.67 ms frame period at 150 Hz.
+per frame with its state carried over, and for the linear (LMMSE) predictor
+:class:`aobook.predictors.LinearPredictor` at the history lengths its validation split
+usually picks, all in the same run, against the 6.67 ms frame period at 150 Hz.
 
 Training: samples per second (best and median of chunks of batches) of forward,
 backward and Adam step on random data of the paper's shape (29 frames of 72 slopes), at
@@ -32,7 +34,7 @@ import time
 import numpy as np
 import torch
 
-from aobook.predictors import LSTMPredictor, StreamingLSTM, flop_table
+from aobook.predictors import LinearPredictor, LSTMPredictor, StreamingLSTM, flop_table
 from aobook.training import TrainingRegime
 
 FRAME_PERIOD_US = 1e6 / 150.0
@@ -88,7 +90,15 @@ def streaming(model, n_frames):
                 out, module_state[k] = lstm(out, module_state[k])
             return model.fc(out)
         results["nn.LSTM modules, one call per frame"] = per_call_us(nn_lstm_step, max(250, n_frames // 4))
-    return results
+    flop = {}
+    for n_history in (3, 8):
+        linear = LinearPredictor(0.01 * rng.standard_normal((n_history * model.n_slopes + 1, model.n_slopes)),
+                                 n_history)
+        linear.reset(1)
+        label = f"LinearPredictor, {n_history} frames of history"
+        results[label] = per_call_us(lambda: linear.step(x), n_frames)
+        flop[label] = linear.flop_per_frame()
+    return results, flop
 
 
 def training_throughput(hidden, n_time, batch_size, loss_on, n_batches, chunk=10, seed=0):
@@ -156,12 +166,13 @@ def main(argv=None):
 
     model = LSTMPredictor(hidden).eval()
     print(f"\nStreaming inference, batch 1, CPU (frame period {FRAME_PERIOD_US:,.0f} us at 150 Hz)")
-    results = streaming(model, args.frames)
+    results, linear_flop = streaming(model, args.frames)
     fused = min(results["StreamingLSTM numpy (default)"], results["StreamingLSTM numpy, torch.mm products"])
     module = results["nn.LSTM modules, one call per frame"]
-    print(f"{'implementation':<42}{'us/frame':>10}{'of frame':>10}{'GFLOP/s':>9}{'vs nn.LSTM':>12}")
+    print(f"{'implementation':<42}{'FLOP/frame':>11}{'us/frame':>10}{'of frame':>10}{'GFLOP/s':>9}{'vs nn.LSTM':>12}")
     for label, us in results.items():
-        print(f"{label:<42}{us:>10.1f}{us / FRAME_PERIOD_US:>10.2%}{flop_frame / us / 1e3:>9.1f}"
+        flop = linear_flop.get(label, flop_frame)
+        print(f"{label:<42}{flop:>11,}{us:>10.1f}{us / FRAME_PERIOD_US:>10.2%}{flop / us / 1e3:>9.1f}"
               f"{module / us:>11.1f}x")
     print(f"fastest fused step: {fused:.1f} us per frame = {FRAME_PERIOD_US / fused:,.0f} x faster than the frame "
           f"period; nn.LSTM per call {module:.1f} us = {module / fused:.1f} x the fused step")
@@ -186,7 +197,7 @@ def main(argv=None):
             epoch_s[batch_size, loss_on] = n_train / best + n_val / val_rate
             print(f"{batch_size:>6}{loss_on:>9}{best:>16,.0f}{median:>8,.0f}{best * train_flop / 1e9:>9.1f}"
                   f"{epoch_s[batch_size, loss_on] / 60:>15.1f} min", flush=True)
-    for regime in (TrainingRegime.paper(), TrainingRegime.cpu()):
+    for regime in (TrainingRegime.paper(), TrainingRegime.cpu(), TrainingRegime.wind()):
         key = (regime.batch_size, regime.loss_on)
         if key not in epoch_s:
             continue

@@ -227,16 +227,16 @@ def test_setup_chapter_prints_the_mode_and_seeds_a_generator(capsys):
 # --- layering ---------------------------------------------------------------------------
 
 PHYSICS = ["config", "atmosphere", "wfs", "dm", "loop", "predictors", "training", "datasets",
-           "metrics"]
+           "metrics", "evaluation", "recipes"]
 
 
 @pytest.mark.parametrize("module", PHYSICS)
 def test_physics_modules_do_not_import_plotting(module):
-    path = ROOT / "aobook" / f"{module}.py"
-    if not path.is_file():
-        pytest.skip(f"aobook/{module}.py does not exist yet")
+    package = ROOT / "aobook" / module
+    paths = sorted(package.glob("*.py")) if package.is_dir() else [ROOT / "aobook" / f"{module}.py"]
+    assert paths and all(p.is_file() for p in paths), f"aobook/{module} is neither a module nor a package"
     imported = set()
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+    for node in (n for path in paths for n in ast.walk(ast.parse(path.read_text(encoding="utf-8")))):
         if isinstance(node, ast.Import):
             imported.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):

@@ -34,6 +34,7 @@ def test_persistence_predictor_is_the_delayed_loop_and_paired_errors(system):
     assert summary["loops"]["delayed"]["per_frame_mean_nm"][0] is None         # nothing applied yet
     assert len(summary["loops"]["zero-delay"]["per_frame_sem_nm"]) == 20
     assert summary["loops"]["persistence"]["sigma_over_sigma_bw"] == pytest.approx(1.0, rel=1e-4)
+    assert summary["paired"]["delayed - zero-delay"] == [diff, sem]
 
 
 def test_protocols_with_empty_means_are_refused_by_name():
