@@ -191,7 +191,8 @@ def _evaluate(args):
     config = SystemConfig(magnitude=args.magnitude)
     predictors = {"predictive": model}
     if not args.no_linear:
-        predictors.update(reference_predictors(config, args.wind_speed, args.wind_direction, latency))
+        predictors.update(reference_predictors(config, args.wind_speed, args.wind_direction, latency,
+                                               n_sequences=args.fit_sequences))
     scores = score_predictors(config, single_layer(wind_speed=args.wind_speed, wind_direction=args.wind_direction),
                               predictors, args.sequences, args.frames, seed=args.seed, start_frame=args.discard,
                               latency_frames=latency, progress=True)
@@ -295,6 +296,8 @@ def _build_parser():
                     help="first frame of the means (30, the paper's cut-off for sigma_pred)")
     ev.add_argument("--no-linear", action="store_true",
                     help="skip the wind-known and wind-blind linear reference loops")
+    ev.add_argument("--fit-sequences", type=int, default=1500,
+                    help="60-frame sequences each linear reference is fitted on (1500)")
     ev.add_argument("--seed", type=int, default=2026, help="seed of the test set, unseen in training (2026)")
     ev.add_argument("--save", default=None, help="write the figures to this JSON file")
     ev.set_defaults(func=_evaluate)

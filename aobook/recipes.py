@@ -7,9 +7,9 @@ ways:
 - the prediction MSE over frames 12-29 of 30-frame test sequences (arcsec^2);
 - in the loop, at given winds, against the zero-delay and delayed loops and the
   wind-known and wind-blind linear predictors (:mod:`aobook.evaluation`);
-- a linear probe of the wind vector from the last LSTM's output at the last input
-  frame, fitted on half of the test sequences and scored on the other half: how much
-  of the wind the hidden state carries, whether or not the recipe asked for it.
+- a linear probe of the wind vector from the last LSTM's output at frames 15-28,
+  fitted on half of the test sequences and scored on the other half: how much of the
+  wind the hidden state carries, whether or not the recipe asked for it.
 
 Results are written after every recipe, so an interrupted comparison resumes with the
 next one (``python -m aobook compare-recipes``; ``data/results/recipe-comparison.json``).
@@ -62,18 +62,23 @@ def recipe(name, epochs):
     return dataclasses.replace(regimes[name], epochs=int(epochs))
 
 
-def wind_probe(model, slopes, winds, frame=-1, ridge=1e-3):
+def wind_probe(model, slopes, winds, first_frame=15, ridge=1e-2):
     """How well a ridge regression reads the wind vector off the last LSTM's output.
+
+    The hidden output at every time step from ``first_frame`` on is one sample labelled
+    with its sequence's wind; the probe is fitted on the samples of the first half of the
+    sequences and scored on those of the second half, so that it never scores a sequence
+    it was fitted on.
 
     Parameters
     ----------
     model : LSTMPredictor
     slopes : numpy.ndarray, shape (n, time, n_slopes)
-        Test sequences (arcsec); the first half fits the probe, the second scores it.
+        Test sequences (arcsec), at least 4.
     winds : numpy.ndarray, shape (n, 2)
         Their wind vectors (m/s).
-    frame : int
-        Time step whose hidden output is read.
+    first_frame : int
+        First time step whose hidden output is read (the state needs a few frames).
     ridge : float
         Ridge relative to the mean diagonal of the features' Gram matrix.
 
@@ -81,24 +86,31 @@ def wind_probe(model, slopes, winds, frame=-1, ridge=1e-3):
     -------
     dict
         ``rms_m_s`` (RMS error per component on the scoring half, m/s), ``r2`` (the
-        fraction of the wind vector's variance explained) and ``rms_wind_m_s`` (the RMS of
-        the wind components themselves: the error of knowing nothing).
+        fraction of the wind vector's variance explained; 0 or less for a state that
+        holds no wind) and ``rms_wind_m_s`` (the RMS of the wind components themselves).
     """
+    slopes = np.asarray(slopes)
     if len(slopes) < 4:
         raise ValueError(f"a wind probe needs at least 4 test sequences, got {len(slopes)}")
+    if not 0 <= first_frame < slopes.shape[1]:
+        raise ValueError(f"first_frame = {first_frame} must be in [0, {slopes.shape[1] - 1}]")
     model.eval()
     with torch.no_grad():
-        _, features = model(torch.as_tensor(np.asarray(slopes, np.float32)), return_features=True)
-    x = features[:, frame].double().numpy()
-    x = np.concatenate([x, np.ones((len(x), 1))], axis=1)
-    half = len(x) // 2
-    gram = x[:half].T @ x[:half]
-    penalty = ridge * np.trace(gram) / len(gram)
-    w = np.linalg.solve(gram + penalty * np.eye(len(gram)), x[:half].T @ winds[:half])
-    err = x[half:] @ w - winds[half:]
-    centred = winds[half:] - winds[half:].mean(axis=0)
+        _, features = model(torch.as_tensor(np.array(slopes, np.float32)), return_features=True)
+    x = features[:, first_frame:].double().numpy()
+    n, k, h = x.shape
+    x = np.concatenate([x, np.ones((n, k, 1))], axis=2)
+    y = np.repeat(np.asarray(winds, np.float64)[:, None], k, axis=1)
+    half = n // 2
+    fit_x, fit_y = x[:half].reshape(-1, h + 1), y[:half].reshape(-1, 2)
+    score_x, score_y = x[half:].reshape(-1, h + 1), y[half:].reshape(-1, 2)
+    gram = fit_x.T @ fit_x
+    penalty = ridge * np.trace(gram[:-1, :-1]) / h
+    w = np.linalg.solve(gram + penalty * np.diag(np.r_[np.ones(h), 0.0]), fit_x.T @ fit_y)
+    err = score_x @ w - score_y
+    centred = score_y - score_y.mean(axis=0)
     return {"rms_m_s": float(np.sqrt(np.mean(err**2))), "r2": float(1 - np.sum(err**2) / np.sum(centred**2)),
-            "rms_wind_m_s": float(np.sqrt(np.mean(winds[half:] ** 2)))}
+            "rms_wind_m_s": float(np.sqrt(np.mean(score_y**2)))}
 
 
 def compare_recipes(save, names=DEFAULT_RECIPES, n_sequences=2500, n_test=500, epochs=16, hidden=(247, 226),

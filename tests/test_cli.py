@@ -1,8 +1,12 @@
 """The command line: ``python -m aobook simulate`` prints what the README promises."""
 
+import json
+import os
 import re
 import subprocess
 import sys
+
+import pytest
 
 
 def test_simulate_prints_three_wfe_then_bandwidth_error():
@@ -27,3 +31,22 @@ def test_bad_argument_is_a_clear_error():
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 2
     assert "r0" in run.stderr and "allowed range" in run.stderr and "Traceback" not in run.stderr
+
+
+def test_evaluate_prints_every_loop_then_the_sigmas(tmp_path):
+    out = tmp_path / "eval.json"
+    cmd = [sys.executable, "-m", "aobook", "evaluate", "--sequences", "3", "--frames", "40", "--discard", "30",
+           "--fit-sequences", "20", "--save", str(out)]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
+                         env={**os.environ, "AOBOOK_CACHE": str(tmp_path / "cache")})
+    assert run.returncode == 0, run.stderr
+    lines = [line for line in run.stdout.splitlines() if line.startswith(("mean RMS WFE", "sigma"))]
+    names = ["zero-delay", "delayed", "predictive", "wind-known linear", "wind-blind linear"]
+    assert [line.split(", ", 1)[1].split(":")[0] for line in lines[:5]] == names, lines
+    assert [line.split(":")[0] for line in lines[5:]] == ["sigma_pred", "sigma_BW", "sigma_pred / sigma_BW"]
+    values = [float(re.search(r": ([0-9.]+)", line).group(1)) for line in lines]
+    assert values[7] == pytest.approx(values[5] / values[6], abs=2e-3)
+    record = json.loads(out.read_text())
+    assert set(record["loops"]) == set(names) and record["discard"] == 30
+    assert record["loops"]["delayed"]["sigma_nm"] == pytest.approx(record["sigma_bw_nm"])
+    assert record["linear"]["wind-known linear"]["fitting_set"]["wind_speed_range"] == [15.0, 15.0]
