@@ -116,7 +116,9 @@ class LoopScores:
         """A JSON-serialisable record of every loop and every pair of loops.
 
         ``loops[name]`` holds the mean (nm), its standard error, sigma, sigma / sigma_BW,
-        the per-frame means and standard errors and the stabilisation frame;
+        the per-frame means and standard errors and the stabilisation frame (of its
+        ratio to the zero-delay loop's WFE on the same sequences, which cancels the
+        turbulence's own fluctuation from frame to frame; :func:`metrics.stabilisation_frame`);
         ``paired["a - b"]`` the mean per-sequence difference of two loops and its
         standard error (nm), for every ordered pair.
         """
@@ -132,7 +134,7 @@ class LoopScores:
                 "per_frame_mean_nm": [None if not np.isfinite(v) else round(float(v), 3) for v in curve],
                 "per_frame_sem_nm": [None if not (np.isfinite(v) and c > 1) else round(float(v), 3)
                                      for v, c in zip(_standard_error(wfe), counts)],
-                "stabilisation_frame": stabilisation_frame(wfe)}
+                "stabilisation_frame": stabilisation_frame(wfe / self.wfe["zero-delay"])}
         paired = {f"{a} - {b}": list(self.paired(a, b)) for a in self.wfe for b in self.wfe if a != b}
         return {"start_frame": self.start_frame, "latency_frames": self.latency_frames, "paired": paired,
                 "n_sequences": int(next(iter(self.wfe.values())).shape[0]),

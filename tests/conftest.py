@@ -1,6 +1,16 @@
-"""Shared pytest options: slow statistical checks run only with ``--runslow``."""
+"""Shared pytest options and fixtures: slow statistical checks run only with ``--runslow``."""
 
 import pytest
+import torch
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Small torch products on one thread (the fastest on a busy machine), restored afterwards."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
 
 
 def pytest_addoption(parser):

@@ -22,12 +22,7 @@ from aobook.training import PlateauSchedule, TrainingRegime, random_search, spli
 PAPER = (247, 226)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _threads():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny_data(n=64, n_time=8, n_slopes=72, seed=0):

@@ -12,12 +12,7 @@ from aobook.predictors.storage import _FORMAT_VERSION
 from aobook.training import TrainingRegime, train
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _threads():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def blown(n=160, n_time=12, n_slopes=16, seed=0):
