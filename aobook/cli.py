@@ -21,6 +21,9 @@ compare-regimes
     Train the paper's network with the paper's regime and with cheaper variants (batch
     512, loss on every step, 12 epochs) on a small training set, and compare their
     prediction MSE on unseen sequences: what the CPU regime costs in accuracy.
+reproduce
+    Run one of the paper's studies (``aobook.studies.STUDIES``) with its protocol,
+    resumably, beside the linear predictors, and write ``data/results/STUDY.json``.
 evaluate
     Run shipped weights in the predictive loop on unseen test sequences and print the
     mean RMS WFE of the zero-delay, delayed, predictive, wind-known linear and
@@ -31,6 +34,7 @@ evaluate
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 __all__ = ["main"]
@@ -176,6 +180,37 @@ def _compare_recipes(args):
     return 0
 
 
+def _reproduce(args):
+    from aobook.studies import STUDIES, reproduce
+
+    if args.all == (args.study is not None):
+        raise ValueError(f"give one study or --all; studies: {', '.join(STUDIES)}")
+    names = list(STUDIES) if args.all else [args.study]
+    if not set(names) <= set(STUDIES):
+        raise ValueError(f"study {args.study!r} unknown; allowed: {', '.join(STUDIES)}")
+    failed = []
+    for name in names:
+        study = STUDIES[name]
+        if args.sequences is not None:
+            study = dataclasses.replace(study, n_sequences=args.sequences)
+        save = args.save if args.save and not args.all else None
+        try:
+            record = reproduce(study, save=save, command="python -m aobook reproduce " + " ".join(args.argv))
+        except ValueError as err:
+            if not args.all:
+                raise
+            print(f"{name}: not run: {err}", file=sys.stderr)
+            failed.append(name)
+            continue
+        for scenario, result in record["scenarios"].items():
+            means = ", ".join(f"{k} {v['mean_nm']:.1f}" for k, v in result["loops"].items())
+            print(f"{name}, {scenario}: means from frame {result['start_frame']}: {means} nm")
+    if failed:
+        print(f"not run: {', '.join(failed)}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _evaluate(args):
     import time
 
@@ -285,6 +320,13 @@ def _build_parser():
     rc.add_argument("--seed", type=int, default=2020, help="seed of the data and the trainings (2020)")
     rc.add_argument("--save", default="data/results/recipe-comparison.json", help="JSON output")
     rc.set_defaults(func=_compare_recipes)
+    rp = sub.add_parser("reproduce", help="one of the paper's studies at full scale, resumable")
+    rp.add_argument("study", nargs="?", default=None, help="study name (see aobook.studies.STUDIES)")
+    rp.add_argument("--all", action="store_true", help="every study")
+    rp.add_argument("--sequences", type=int, default=None,
+                    help="test sequences per scenario instead of the paper's 1000 (recorded)")
+    rp.add_argument("--save", default=None, help="results file (data/results/STUDY.json)")
+    rp.set_defaults(func=_reproduce)
     ev = sub.add_parser("evaluate", help="WFE of the predictive loop with saved weights")
     ev.add_argument("--weights", default="data/weights/mag10.pt", help="weights file")
     ev.add_argument("--magnitude", type=float, default=10.0, help="guide-star magnitude (10)")

@@ -1,0 +1,305 @@
+"""The paper's studies as data, and the run that reproduces each one at full scale.
+
+Each study of Liu et al. (section 4) is one :class:`Study` (the guide-star SNR study, a
+sweep over magnitudes with three networks, is not defined here yet): the system, the scenarios
+(atmosphere and per-frame wind schedule), the test protocol (sequences, frames, seed,
+cut-off frame, latency), the predictors and the paper's values. The command line
+(``python -m aobook reproduce STUDY``) and the study's chapter both read it from
+:data:`STUDIES`, so a study is defined once.
+
+:func:`reproduce` runs every scenario with the paper's protocol (1,000 test sequences of
+100 frames), beside the zero-delay and delayed loops and two linear predictors fitted
+for the scenario (:func:`scenario_references`), and writes ``data/results/STUDY.json``
+after each scenario, with the definition, the weights (path and SHA-256), the commit,
+the wall time and every per-frame mean. An interrupted run resumes with the first
+scenario it has not written; :func:`load_results` gives a chapter the file only when it
+matches the study's definition and the weights on disk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from aobook.atmosphere import eso35_profile, four_layer_profile, single_layer, wind_schedule
+from aobook.config import SystemConfig
+from aobook.evaluation import check_protocol, score_predictors
+from aobook.loop import OpenLoopAO, simulate
+from aobook.predictors import IteratedPredictor, LinearPredictor, StreamingLSTM, load_predictor
+from aobook.predictors.storage import _atomic_write, git_commit, sha256
+
+__all__ = ["STUDIES", "Scenario", "Study", "load_results", "reproduce", "scenario_references"]
+
+#: Folder of the shipped weights and results (the repository's ``data/``).
+DATA = Path(__file__).resolve().parents[1] / "data"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One test atmosphere of a study.
+
+    Parameters
+    ----------
+    name : str
+        Label, e.g. ``"speed switching"``.
+    profile : {"single", "four-layer", "eso35"}
+        The turbulence profile (paper, section 4.4 for the last two).
+    wind_speed, wind_direction : float
+        Constant wind of a single layer (m/s, deg).
+    same_direction : bool
+        Multi-layer profiles: every layer along 0 deg instead of the paper's directions.
+    speed_schedule, direction_schedule : tuple of float, optional
+        Values taken in turn every 10 frames after frame 20 (``wind_schedule``), for
+        every test sequence alike, as the paper's synthetic sequences (section 4.3).
+    profile_seed : int
+        Seed of the ESO profile's random integer directions.
+    """
+
+    name: str
+    profile: str = "single"
+    wind_speed: float = 15.0
+    wind_direction: float = 0.0
+    same_direction: bool = False
+    speed_schedule: tuple | None = None
+    direction_schedule: tuple | None = None
+    profile_seed: int = 35
+
+    def layer_profile(self, r0):
+        """The :class:`~aobook.atmosphere.LayerProfile` of this scenario at Fried parameter ``r0`` (m)."""
+        if self.profile == "single":
+            return single_layer(r0=r0, wind_speed=self.wind_speed, wind_direction=self.wind_direction)
+        if self.profile == "four-layer":
+            return four_layer_profile(same_direction=self.same_direction, r0=r0)
+        if self.profile == "eso35":
+            directions = (0.0,) * 35 if self.same_direction else None
+            return eso35_profile(r0=r0, wind_directions=directions, seed=self.profile_seed)
+        raise ValueError(f"profile = {self.profile!r}; allowed: 'single', 'four-layer', 'eso35'")
+
+    def winds(self, n_frames):
+        """Per-frame ``(wind_speed, wind_direction)`` overrides for ``simulate`` (None: the profile's)."""
+        speed = None if self.speed_schedule is None else wind_schedule(n_frames, self.speed_schedule)[None]
+        direction = None if self.direction_schedule is None else wind_schedule(n_frames, self.direction_schedule)[None]
+        return speed, direction
+
+
+@dataclass(frozen=True)
+class Study:
+    """One of the paper's studies, with its protocol and the paper's values.
+
+    Parameters
+    ----------
+    name : str
+        Slug of the study and of its chapter, e.g. ``"varying-wind"``.
+    section : str
+        Section of the paper.
+    magnitude : float
+        Guide-star magnitude of the test.
+    r0 : float
+        Fried parameter (m at 500 nm).
+    scenarios : tuple of Scenario
+    predictors : tuple of str
+        Network predictors: names of weights in ``data/weights/`` (``"mag10"``), or
+        ``"mag10 x2"`` for the one-frame network used twice.
+    latency_frames : int
+        Loop latency in frames.
+    start_frame : int
+        The paper's cut-off: means are taken from this frame on.
+    paper : dict
+        The paper's values, nm, keyed by what they measure.
+    n_sequences, n_frames, seed : int
+        Test protocol (the paper: 1,000 sequences of 100 frames; our unseen seed).
+    n_fit : int
+        Sequences each scenario's linear predictors are fitted on (1,500, as
+        :func:`aobook.predictors.reference_predictors`).
+    """
+
+    name: str
+    section: str
+    magnitude: float
+    r0: float
+    scenarios: tuple
+    predictors: tuple = ("mag10",)
+    latency_frames: int = 1
+    start_frame: int = 20
+    paper: dict = field(default_factory=dict)
+    n_sequences: int = 1000
+    n_frames: int = 100
+    seed: int = 2026
+    n_fit: int = 1500
+
+    def to_dict(self):
+        """The definition as a JSON-serialisable dictionary (what a results file must match)."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    def weights_paths(self):
+        """Weights file of each network predictor (``data/weights/NAME.pt``)."""
+        return {name: DATA / "weights" / f"{name.split(' x')[0]}.pt" for name in self.predictors}
+
+
+#: The paper's speed and direction schedules (section 4.3): one value held to frame 20,
+#: then one per 10 frames, drawn once within 10-15 m/s and 0-45 deg.
+_SPEEDS = (12.5, 10.0, 15.0, 11.0, 14.5, 10.5, 13.5, 15.0, 11.5)
+_DIRECTIONS = (0.0, 45.0, 10.0, 40.0, 0.0, 35.0, 15.0, 45.0, 5.0)
+
+STUDIES = {
+    study.name: study for study in (
+        Study("training-regime", "4.1", magnitude=10.0, r0=0.16, start_frame=12,
+              scenarios=(Scenario("15 m/s, 0 deg"),),
+              paper={"delayed": 253.9, "mag10": 244.3, "zero-delay": 243.4}),
+        Study("varying-wind", "4.3", magnitude=6.0, r0=0.16, start_frame=20,
+              scenarios=(Scenario("speed switching", speed_schedule=_SPEEDS),
+                         Scenario("direction switching", direction_schedule=_DIRECTIONS))),
+        Study("multi-layer", "4.4", magnitude=6.0, r0=0.157, start_frame=20,
+              scenarios=(Scenario("1 layer", wind_speed=9.21),
+                         Scenario("4 layers", profile="four-layer"),
+                         Scenario("35 layers", profile="eso35"),
+                         Scenario("4 layers, one direction", profile="four-layer", same_direction=True),
+                         Scenario("35 layers, one direction", profile="eso35", same_direction=True)),
+              paper={"delayed": 167.9, "35 layers": 166.4, "4 layers": 164.6, "1 layer": 161.9,
+                     "zero-delay": 159.2, "35 layers, one direction": 164.0, "4 layers, one direction": 162.4}),
+        Study("two-frame-latency", "4.5", magnitude=6.0, r0=0.16, latency_frames=2, start_frame=30,
+              predictors=("mag10-2frame", "mag10 x2"), scenarios=(Scenario("15 m/s, 0 deg"),),
+              paper={"delayed": 225.6, "mag10-2frame": 166.9, "mag10 x2": 174.4, "zero-delay": 157.1}),
+    )
+}
+
+
+def scenario_references(config, study, scenario, latency_frames=1, progress=False):
+    """The two linear predictors of a scenario, fitted on unseen sequences of their own.
+
+    - ``"wind-known linear"``: fitted on ``study.n_fit`` sequences of the scenario's own
+      atmosphere and wind schedule (another seed): what knowing the atmosphere buys;
+    - ``"wind-blind linear"``: fitted on the random-wind single-layer recipe the network
+      is trained on (r0 = 0.16 m), with time-reversed copies, at the study's magnitude
+      (:func:`aobook.predictors.wind_blind_spec`).
+
+    Parameters
+    ----------
+    config : aobook.config.SystemConfig
+        The study's system.
+    study : Study
+    scenario : Scenario
+    latency_frames : int
+        Horizon of the filters.
+    progress : bool
+        Show progress bars.
+
+    Returns
+    -------
+    dict of str to LinearPredictor
+    """
+    from aobook.datasets import generate_slopes
+    from aobook.predictors import wind_blind_spec
+
+    speed, direction = scenario.winds(study.n_frames)
+    fit = simulate(config, scenario.layer_profile(study.r0), study.n_fit, study.n_frames, seed=study.seed + 7001,
+                   latencies=(), progress=progress, wind_speed=speed, wind_direction=direction)
+    known = LinearPredictor.select(fit.slopes, latency_frames=latency_frames)
+    known.metadata["fitting_set"] = {"scenario": dataclasses.asdict(scenario), "n_sequences": study.n_fit,
+                                     "n_frames": study.n_frames, "seed": study.seed + 7001}
+    spec = wind_blind_spec(n_sequences=study.n_fit)
+    slopes = np.asarray(generate_slopes(config, spec, progress=progress))
+    blind = LinearPredictor.select(np.concatenate([slopes, slopes[:, ::-1]]), latency_frames=latency_frames)
+    blind.metadata["fitting_set"] = {**dataclasses.asdict(spec), "time_reversed_copies": True}
+    return {"wind-known linear": known, "wind-blind linear": blind}
+
+
+def _network_predictors(study):
+    """Streaming network predictors of a study, and the weights' identity, or a clear error."""
+    missing = {name: path for name, path in study.weights_paths().items() if not path.is_file()}
+    if missing:
+        raise ValueError(f"study {study.name!r} needs weights that are not in data/weights/: "
+                         + ", ".join(f"{name} ({path.name})" for name, path in missing.items())
+                         + "; train them with python -m aobook train (see README.md)")
+    out, identity = {}, {}
+    for name, path in study.weights_paths().items():
+        model, _ = load_predictor(path, expected={"n_slopes": 72})
+        stream = StreamingLSTM(model)
+        if name.endswith(" x2"):
+            stream = IteratedPredictor(stream, n_steps=2)
+        if stream.latency_frames != study.latency_frames:
+            raise ValueError(f"predictor {name!r} predicts {stream.latency_frames} frames ahead; study "
+                             f"{study.name!r} has latency_frames = {study.latency_frames}")
+        out[name] = stream
+        identity[name] = {"path": str(path.relative_to(DATA.parent)), "sha256": sha256(path)}
+    return out, identity
+
+
+def load_results(study, path=None):
+    """The results of ``study`` from ``data/results/STUDY.json``, or None when they do not match.
+
+    A file matches when it was written for this very definition, with the weights that
+    are on disk now, and holds every scenario.
+    """
+    path = Path(path) if path is not None else DATA / "results" / f"{study.name}.json"
+    if not path.is_file():
+        return None
+    record = json.loads(path.read_text())
+    try:
+        _, identity = _network_predictors(study)
+    except ValueError:
+        return None
+    if record.get("study") != study.to_dict() or record.get("weights") != identity:
+        return None
+    if set(record.get("scenarios", {})) != {s.name for s in study.scenarios}:
+        return None
+    return record
+
+
+def reproduce(study, save=None, progress=True, command=""):
+    """Run every scenario of ``study`` with its protocol and write its results file.
+
+    Parameters
+    ----------
+    study : Study
+    save : str or Path, optional
+        Results file (default ``data/results/STUDY.json``), rewritten atomically after
+        every scenario; scenarios already in it, for the same definition and weights,
+        are not run again.
+    progress : bool
+        Show a bar over the scenarios and one per simulation.
+    command : str
+        The command line, recorded.
+
+    Returns
+    -------
+    dict
+        The record written.
+    """
+    check_protocol(study.n_sequences, study.n_frames, study.start_frame, study.latency_frames)
+    save = Path(save) if save is not None else DATA / "results" / f"{study.name}.json"
+    networks, identity = _network_predictors(study)
+    record = {"study": study.to_dict(), "weights": identity, "scenarios": {}}
+    if save.exists():
+        old = json.loads(save.read_text())
+        if old.get("study") == record["study"] and old.get("weights") == identity:
+            record = old
+    config = SystemConfig(magnitude=study.magnitude)
+    system = OpenLoopAO(config)
+    bar = tqdm(study.scenarios, desc=f"reproduce {study.name}", unit="scenario", disable=not progress)
+    for scenario in bar:
+        if scenario.name in record["scenarios"]:
+            continue
+        t0 = time.perf_counter()
+        refs = scenario_references(config, study, scenario, study.latency_frames)
+        speed, direction = scenario.winds(study.n_frames)
+        scores = score_predictors(config, scenario.layer_profile(study.r0), {**networks, **refs}, study.n_sequences,
+                                  study.n_frames, seed=study.seed, start_frame=study.start_frame,
+                                  latency_frames=study.latency_frames, system=system, progress=progress,
+                                  wind_speed=speed, wind_direction=direction)
+        record["scenarios"][scenario.name] = {
+            **scores.summary(), "linear": {k: p.metadata for k, p in refs.items()},
+            "wind_speed_per_frame": None if speed is None else speed[0].tolist(),
+            "wind_direction_per_frame": None if direction is None else direction[0].tolist(),
+            "wall_time_s": round(time.perf_counter() - t0, 1)}
+        record.update(commit=git_commit(), command=command,
+                      wall_time_s=round(sum(s["wall_time_s"] for s in record["scenarios"].values()), 1))
+        text = json.dumps(record, indent=1) + "\n"
+        _atomic_write(save, lambda tmp: Path(tmp).write_text(text))
+    return record

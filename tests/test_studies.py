@@ -1,0 +1,63 @@
+"""Tests of the studies as data and of the resumable reproduce run, at a tiny scale."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from aobook import studies
+from aobook.atmosphere import LayerProfile
+
+
+def test_every_study_is_defined_once_with_a_valid_protocol():
+    assert set(studies.STUDIES) == {"training-regime", "varying-wind", "multi-layer", "two-frame-latency"}
+    for name, study in studies.STUDIES.items():
+        assert study.name == name and study.n_sequences == 1000 and study.n_frames == 100
+        for scenario in study.scenarios:
+            assert isinstance(scenario.layer_profile(study.r0), LayerProfile)
+        json.dumps(study.to_dict())
+    multi = studies.STUDIES["multi-layer"]
+    profiles = {s.name: s.layer_profile(multi.r0) for s in multi.scenarios}
+    assert profiles["35 layers"].n_layers == 35 and profiles["4 layers"].n_layers == 4
+    assert set(profiles["35 layers, one direction"].wind_directions) == {0.0}
+    assert profiles["1 layer"].wind_speeds == (9.21,)
+    assert profiles["35 layers"].effective_wind_speed() == pytest.approx(9.21, abs=0.05)   # the paper's V_5/3
+    speed, direction = studies.STUDIES["varying-wind"].scenarios[0].winds(100)
+    assert direction is None and speed.shape == (1, 100)
+    assert np.all(speed[0, :20] == speed[0, 0]) and len(set(speed[0, 20:30])) == 1 and speed[0, 30] != speed[0, 29]
+    assert np.all((speed >= 10.0) & (speed <= 15.0))
+
+
+def test_reproduce_writes_resumes_and_matches(tmp_path, monkeypatch):
+    monkeypatch.setenv("AOBOOK_CACHE", str(tmp_path / "cache"))
+    study = dataclasses.replace(studies.STUDIES["varying-wind"], n_sequences=3, n_frames=40, n_fit=12,
+                                start_frame=25)
+    save = tmp_path / "varying-wind.json"
+    record = studies.reproduce(study, save=save, progress=False)
+    assert set(record["scenarios"]) == {"speed switching", "direction switching"}
+    result = record["scenarios"]["direction switching"]
+    assert set(result["loops"]) == {"zero-delay", "delayed", "mag10", "wind-known linear", "wind-blind linear"}
+    assert len(result["wind_direction_per_frame"]) == 40 and result["wind_speed_per_frame"] is None
+    assert len(result["loops"]["mag10"]["per_frame_mean_nm"]) == 40
+    assert record["weights"]["mag10"]["path"] == "data/weights/mag10.pt"
+    assert studies.load_results(study, save) == json.loads(save.read_text())
+    assert studies.load_results(dataclasses.replace(study, seed=1), save) is None    # another definition
+    # resuming skips what is written: a record with one scenario gets only the other one run
+    partial = json.loads(save.read_text())
+    kept = partial["scenarios"].pop("speed switching")
+    partial["scenarios"]["direction switching"]["marker"] = True
+    save.write_text(json.dumps(partial))
+    again = studies.reproduce(study, save=save, progress=False)
+    assert again["scenarios"]["direction switching"]["marker"] is True
+    assert again["scenarios"]["speed switching"]["loops"]["mag10"]["mean_nm"] == pytest.approx(
+        kept["loops"]["mag10"]["mean_nm"])
+
+
+def test_missing_weights_and_bad_protocols_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="mag10-2frame"):
+        studies.reproduce(studies.STUDIES["two-frame-latency"], save=tmp_path / "x.json", progress=False)
+    with pytest.raises(ValueError, match="start_frame = 100"):
+        studies.reproduce(dataclasses.replace(studies.STUDIES["varying-wind"], start_frame=100),
+                          save=tmp_path / "x.json", progress=False)
+    assert not (tmp_path / "x.json").exists()
