@@ -53,6 +53,7 @@ project:
     - file: book/training-data.md
     - file: book/lstm.md
     - file: book/training-regime.md
+    - file: book/varying-wind.md
 site:
   # Jupyter Book 2's theme is fetched from the network at build time. Offline, the
   # Makefile builds a scratch copy of the project whose template is the local

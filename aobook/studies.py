@@ -81,11 +81,16 @@ class Scenario:
             return eso35_profile(r0=r0, wind_directions=directions, seed=self.profile_seed)
         raise ValueError(f"profile = {self.profile!r}; allowed: 'single', 'four-layer', 'eso35'")
 
-    def winds(self, n_frames):
-        """Per-frame ``(wind_speed, wind_direction)`` overrides for ``simulate`` (None: the profile's)."""
-        speed = None if self.speed_schedule is None else wind_schedule(n_frames, self.speed_schedule)[None]
-        direction = None if self.direction_schedule is None else wind_schedule(n_frames, self.direction_schedule)[None]
-        return speed, direction
+    def winds(self, n_sequences, n_frames):
+        """Per-frame ``(wind_speed, wind_direction)`` for ``simulate``, shape (n_sequences, n_frames).
+
+        ``None`` where the scenario keeps the profile's constant wind.
+        """
+        def schedule(values):
+            if values is None:
+                return None
+            return np.broadcast_to(wind_schedule(n_frames, values), (n_sequences, n_frames))
+        return schedule(self.speed_schedule), schedule(self.direction_schedule)
 
 
 @dataclass(frozen=True)
@@ -197,7 +202,7 @@ def scenario_references(config, study, scenario, latency_frames=1, progress=Fals
     from aobook.datasets import generate_slopes
     from aobook.predictors import wind_blind_spec
 
-    speed, direction = scenario.winds(study.n_frames)
+    speed, direction = scenario.winds(study.n_fit, study.n_frames)
     fit = simulate(config, scenario.layer_profile(study.r0), study.n_fit, study.n_frames, seed=study.seed + 7001,
                    latencies=(), progress=progress, wind_speed=speed, wind_direction=direction)
     known = LinearPredictor.select(fit.slopes, latency_frames=latency_frames)
@@ -288,7 +293,7 @@ def reproduce(study, save=None, progress=True, command=""):
             continue
         t0 = time.perf_counter()
         refs = scenario_references(config, study, scenario, study.latency_frames)
-        speed, direction = scenario.winds(study.n_frames)
+        speed, direction = scenario.winds(study.n_sequences, study.n_frames)
         scores = score_predictors(config, scenario.layer_profile(study.r0), {**networks, **refs}, study.n_sequences,
                                   study.n_frames, seed=study.seed, start_frame=study.start_frame,
                                   latency_frames=study.latency_frames, system=system, progress=progress,

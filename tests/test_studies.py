@@ -23,15 +23,15 @@ def test_every_study_is_defined_once_with_a_valid_protocol():
     assert set(profiles["35 layers, one direction"].wind_directions) == {0.0}
     assert profiles["1 layer"].wind_speeds == (9.21,)
     assert profiles["35 layers"].effective_wind_speed() == pytest.approx(9.21, abs=0.05)   # the paper's V_5/3
-    speed, direction = studies.STUDIES["varying-wind"].scenarios[0].winds(100)
-    assert direction is None and speed.shape == (1, 100)
+    speed, direction = studies.STUDIES["varying-wind"].scenarios[0].winds(40, 100)
+    assert direction is None and speed.shape == (40, 100) and np.all(speed == speed[0])
     assert np.all(speed[0, :20] == speed[0, 0]) and len(set(speed[0, 20:30])) == 1 and speed[0, 30] != speed[0, 29]
     assert np.all((speed >= 10.0) & (speed <= 15.0))
 
 
 def test_reproduce_writes_resumes_and_matches(tmp_path, monkeypatch):
     monkeypatch.setenv("AOBOOK_CACHE", str(tmp_path / "cache"))
-    study = dataclasses.replace(studies.STUDIES["varying-wind"], n_sequences=3, n_frames=40, n_fit=12,
+    study = dataclasses.replace(studies.STUDIES["varying-wind"], n_sequences=3, n_frames=40, n_fit=20,
                                 start_frame=25)
     save = tmp_path / "varying-wind.json"
     record = studies.reproduce(study, save=save, progress=False)
