@@ -10,8 +10,8 @@ lstm-info
     FLOP table (the paper's Table 2) for given LSTM sizes.
 train
     Generate (or reuse the cached) training slopes, train an LSTM predictor with a
-    regime (``--regime cpu`` or ``--regime paper``), resumably, and save its weights and
-    metadata.
+    regime (``--regime wind``, aobook's recipe and the default, ``cpu`` or ``paper``),
+    resumably, and save its weights and metadata.
 compare-recipes
     Train the paper's network with each training recipe (none, unit-RMS scaling, the
     change output, the auxiliary wind loss) for the same epochs on the same data, and
@@ -181,6 +181,7 @@ def _compare_recipes(args):
 
 
 def _reproduce(args):
+    from aobook.evaluation import check_protocol
     from aobook.studies import STUDIES, reproduce
 
     if args.all == (args.study is not None):
@@ -192,6 +193,8 @@ def _reproduce(args):
     for name in names:
         study = STUDIES[name]
         if args.sequences is not None:
+            check_protocol(args.sequences, study.n_frames, study.start_frame, study.latency_frames,
+                           names=_PROTOCOL_FLAGS)
             study = dataclasses.replace(study, n_sequences=args.sequences)
         save = args.save if args.save and not args.all else None
         try:

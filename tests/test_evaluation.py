@@ -54,9 +54,13 @@ def test_protocols_with_empty_means_are_refused_by_name():
         mean_wfe(np.full((3, 4), np.nan), 0)
 
 
-@pytest.mark.parametrize("args,flag", [(["--sequences", "0"], "--sequences"), (["--frames", "1"], "--frames"),
-                                       (["--discard", "200"], "--discard")])
-@pytest.mark.parametrize("command", ["simulate", "evaluate"])
+EMPTY_MEANS = [(command, args, flag) for command in ("simulate", "evaluate")
+               for args, flag in ((["--sequences", "0"], "--sequences"), (["--frames", "1"], "--frames"),
+                                  (["--discard", "200"], "--discard"))]
+EMPTY_MEANS.append(("reproduce", ["varying-wind", "--sequences", "0"], "--sequences"))  # a study fixes the rest
+
+
+@pytest.mark.parametrize("command,args,flag", EMPTY_MEANS)
 def test_command_line_refuses_runs_with_empty_means(command, args, flag):
     run = subprocess.run([sys.executable, "-m", "aobook", command, *args], capture_output=True, text=True,
                          timeout=120)
