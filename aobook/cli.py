@@ -230,7 +230,7 @@ def _evaluate(args):
     predictors = {"predictive": model}
     if not args.no_linear:
         predictors.update(reference_predictors(config, args.wind_speed, args.wind_direction, latency,
-                                               n_sequences=args.fit_sequences))
+                                               n_sequences=args.fit_sequences, progress=True))
     scores = score_predictors(config, single_layer(wind_speed=args.wind_speed, wind_direction=args.wind_direction),
                               predictors, args.sequences, args.frames, seed=args.seed, start_frame=args.discard,
                               latency_frames=latency, progress=True)

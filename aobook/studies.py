@@ -292,7 +292,7 @@ def reproduce(study, save=None, progress=True, command=""):
         if scenario.name in record["scenarios"]:
             continue
         t0 = time.perf_counter()
-        refs = scenario_references(config, study, scenario, study.latency_frames)
+        refs = scenario_references(config, study, scenario, study.latency_frames, progress=progress)
         speed, direction = scenario.winds(study.n_sequences, study.n_frames)
         scores = score_predictors(config, scenario.layer_profile(study.r0), {**networks, **refs}, study.n_sequences,
                                   study.n_frames, seed=study.seed, start_frame=study.start_frame,
