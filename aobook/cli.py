@@ -97,7 +97,8 @@ def _train(args):
     if overrides:
         regime = TrainingRegime(**{**regime.to_dict(), **overrides})
     slopes = generate_slopes(config, spec, device=args.device)
-    inputs, targets = training_arrays(slopes, latency_frames=args.latency)
+    inputs, targets = training_arrays(slopes, latency_frames=args.latency,
+                                      step_targets=regime.loss_on == "all" and args.latency > 1)
     groups = np.tile(np.arange(len(slopes)), 2)  # a sequence and its reversal stay together
     model = LSTMPredictor(hidden=tuple(args.hidden), n_slopes=slopes.shape[-1], latency_frames=args.latency,
                           residual=regime.residual)

@@ -245,7 +245,7 @@ def _assemble(folder, spec, n_slopes, n_chunks, config, key, seconds):
     return np.load(final, mmap_mode="r")
 
 
-def training_arrays(slopes, latency_frames=1, augment=True):
+def training_arrays(slopes, latency_frames=1, augment=True, step_targets=False):
     """Inputs and targets as the paper builds them, with time-reversed copies.
 
     Parameters
@@ -256,15 +256,20 @@ def training_arrays(slopes, latency_frames=1, augment=True):
         1: inputs s_1..s_{T-1}, target s_T. 2: inputs s_1..s_{T-2}, target s_T.
     augment : bool
         Append every sequence reversed in time (the wind reversed).
+    step_targets : bool
+        Return the target of every input step, ``s_{t + latency_frames}``, instead of the
+        last one only: what a loss on every step needs when ``latency_frames > 1``.
 
     Returns
     -------
     inputs : numpy.ndarray, shape (2 n_sequences, n_frames - latency_frames, n_slopes)
-    targets : numpy.ndarray, shape (2 n_sequences, n_slopes)
+    targets : numpy.ndarray, shape (2 n_sequences, n_slopes), or the shape of ``inputs``
+        with ``step_targets``
     """
     if latency_frames not in (1, 2):
         raise ValueError(f"latency_frames = {latency_frames} must be 1 or 2")
     sequences = np.asarray(slopes, dtype=np.float32)
     if augment:
         sequences = np.concatenate([sequences, sequences[:, ::-1]], axis=0)
-    return sequences[:, :-latency_frames], sequences[:, -1]
+    targets = sequences[:, latency_frames:] if step_targets else sequences[:, -1]
+    return sequences[:, :-latency_frames], targets

@@ -79,3 +79,13 @@ def test_bad_spec_names_the_parameter():
         ds.TrainingSetSpec(n_frames=2)
     with pytest.raises(ValueError, match="wind_speed_range"):
         ds.TrainingSetSpec(wind_speed_range=(15.0, 10.0))
+
+
+def test_step_targets_of_a_two_frame_predictor():
+    slopes = np.arange(2 * 6 * 3, dtype=np.float32).reshape(2, 6, 3)
+    inputs, targets = ds.training_arrays(slopes, latency_frames=2, step_targets=True)
+    assert inputs.shape == targets.shape == (4, 4, 3)
+    np.testing.assert_array_equal(targets[:2], slopes[:, 2:])          # s_{t+2} for every input s_t
+    np.testing.assert_array_equal(targets[2:], slopes[:, ::-1][:, 2:])  # and for the reversed copies
+    _, last = ds.training_arrays(slopes, latency_frames=2)
+    np.testing.assert_array_equal(last, targets[:, -1])

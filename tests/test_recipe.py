@@ -137,3 +137,16 @@ def test_training_winds_follow_the_sets_draws_and_reverse_with_time():
     fixed = training_winds(TrainingSetSpec(n_sequences=4, wind_speed_range=(12.0, 12.0),
                                            wind_direction_range=(90.0, 90.0)), augment=False)
     np.testing.assert_allclose(fixed, [[0.0, 12.0]] * 4, atol=1e-5)
+
+
+def test_two_frame_predictor_trains_with_the_wind_recipe():
+    inputs, targets, winds = blown(n=40, n_time=12)
+    frames = np.concatenate([inputs, targets[:, None]], axis=1)
+    x2, y2 = frames[:, :-2], frames[:, 2:]                      # s_{t+2} for every step
+    regime = dataclasses.replace(TrainingRegime.wind(), epochs=2, batch_size=16, loss_start_frame=2,
+                                 wind_start_frame=2)
+    model = LSTMPredictor((8,), n_slopes=16, latency_frames=2, residual=True)
+    result = train(model, x2, y2, regime, winds=winds, progress=False)
+    assert np.isfinite(result.val_mse) and result.history[-1]["val_wind_rms_m_s"] > 0
+    pred = predict_sequences(model, frames)
+    assert np.all(np.isnan(pred[:, :2])) and np.all(np.isfinite(pred[:, 2:]))
