@@ -150,3 +150,32 @@ def test_two_frame_predictor_trains_with_the_wind_recipe():
     assert np.isfinite(result.val_mse) and result.history[-1]["val_wind_rms_m_s"] > 0
     pred = predict_sequences(model, frames)
     assert np.all(np.isnan(pred[:, :2])) and np.all(np.isfinite(pred[:, 2:]))
+
+
+def test_recipes_add_one_lever_each():
+    from aobook.recipes import RECIPES, recipe
+
+    regimes = [recipe(name, epochs=3) for name in RECIPES]
+    assert [r.epochs for r in regimes] == [3, 3, 3, 3]
+    assert [(r.normalise, r.residual, r.wind_weight > 0) for r in regimes] == [
+        (False, False, False), (True, False, False), (True, True, False), (True, True, True)]
+    assert regimes[-1] == dataclasses.replace(TrainingRegime.wind(), epochs=3)
+    with pytest.raises(ValueError, match="unknown"):
+        recipe("gpu", 3)
+
+
+def test_wind_probe_reads_a_wind_the_state_carries_and_not_one_it_lacks():
+    from aobook.recipes import wind_probe
+
+    inputs, _, winds = blown(n=120)
+    trained = LSTMPredictor((16,), n_slopes=16, residual=True, seed=1)
+    regime = dataclasses.replace(TrainingRegime.wind(), epochs=10, batch_size=16, learning_rate=1e-2,
+                                 loss_start_frame=2, wind_start_frame=2, wind_weight=1.0)
+    train(trained, inputs, np.concatenate([inputs[:, 1:], inputs[:, -1:]], axis=1), regime, winds=winds,
+          progress=False)
+    probe = wind_probe(trained, inputs, winds, first_frame=4)
+    assert probe["r2"] > 0.5 and probe["rms_m_s"] < 0.7 * probe["rms_wind_m_s"]
+    shuffled = wind_probe(trained, inputs, np.random.default_rng(0).permutation(winds), first_frame=4)
+    assert shuffled["r2"] < 0.2                       # labels unrelated to the state
+    with pytest.raises(ValueError, match="first_frame"):
+        wind_probe(trained, inputs, winds, first_frame=12)
