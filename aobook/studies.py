@@ -120,8 +120,9 @@ class Study:
     n_sequences, n_frames, seed : int
         Test protocol (the paper: 1,000 sequences of 100 frames; our unseen seed).
     n_fit : int
-        Sequences each scenario's linear predictors are fitted on (1,500, as
-        :func:`aobook.predictors.reference_predictors`).
+        Sequences each scenario's linear predictors are fitted on (600 of ``n_frames``
+        for the wind-known one, 60,000 frames; 600 of 60 frames and their reversals for
+        the wind-blind one).
     """
 
     name: str
@@ -136,7 +137,7 @@ class Study:
     n_sequences: int = 1000
     n_frames: int = 100
     seed: int = 2026
-    n_fit: int = 1500
+    n_fit: int = 600
 
     def to_dict(self):
         """The definition as a JSON-serialisable dictionary (what a results file must match)."""
