@@ -15,6 +15,7 @@ seed. An interrupted run leaves only whole chunks and resumes where it stopped.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import tempfile
@@ -169,18 +170,36 @@ def generate_slopes(config, spec=TrainingSetSpec(), cache=True, progress=True, d
     device : str, optional
         Device of the WFS.
 
+    Notes
+    -----
+    Processes that ask for the same cached set at once take turns on a lock file
+    beside the cache folder (``fcntl.flock``): the first generates it, the others wait
+    and read it.
+
     Returns
     -------
     numpy.ndarray, shape (n_sequences, n_frames, n_slopes), float32
         Slopes in arcsec; read-only memory map of the cache when caching.
     """
+    key = config_hash(config, asdict(spec), SIMULATOR_VERSION)
+    if not cache:
+        return _generate_slopes(config, spec, key, None, progress, device)
+    root = cache_dir() if cache is True else Path(cache)
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / f"slopes-{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            return _generate_slopes(config, spec, key, root / f"slopes-{key}", progress, device)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _generate_slopes(config, spec, key, folder, progress, device):
+    """:func:`generate_slopes` into the cache ``folder`` (None: no cache), without the lock."""
     wfs = ShackHartmann(config, device=device)
     n_chunks = -(-spec.n_sequences // spec.chunk_sequences)
     children = np.random.SeedSequence(spec.seed).spawn(n_chunks)
-    key = config_hash(config, asdict(spec), SIMULATOR_VERSION)
-    folder = None
-    if cache:
-        folder = (cache_dir() if cache is True else Path(cache)) / f"slopes-{key}"
+    if folder is not None:
         final = folder / "slopes.npy"
         if final.exists():
             slopes = np.load(final, mmap_mode="r")

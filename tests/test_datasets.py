@@ -89,3 +89,16 @@ def test_step_targets_of_a_two_frame_predictor():
     np.testing.assert_array_equal(targets[2:], slopes[:, ::-1][:, 2:])  # and for the reversed copies
     _, last = ds.training_arrays(slopes, latency_frames=2)
     np.testing.assert_array_equal(last, targets[:, -1])
+
+
+def test_two_writers_of_one_cached_set_take_turns(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    spec = ds.TrainingSetSpec(n_sequences=6, n_frames=4, chunk_sequences=2, seed=11)
+    config = SystemConfig(magnitude=10.0)
+    with ThreadPoolExecutor(2) as pool:
+        runs = [pool.submit(ds.generate_slopes, config, spec, tmp_path, False) for _ in range(2)]
+        first, second = (np.asarray(r.result()) for r in runs)
+    np.testing.assert_array_equal(first, second)
+    np.testing.assert_array_equal(first, ds.generate_slopes(config, spec, cache=False, progress=False))
+    assert not list(tmp_path.glob("slopes-*/chunk-*"))
