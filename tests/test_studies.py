@@ -55,8 +55,9 @@ def test_reproduce_writes_resumes_and_matches(tmp_path, monkeypatch):
 
 
 def test_missing_weights_and_bad_protocols_are_refused(tmp_path):
-    with pytest.raises(ValueError, match="mag10-2frame"):
-        studies.reproduce(studies.STUDIES["two-frame-latency"], save=tmp_path / "x.json", progress=False)
+    unshipped = dataclasses.replace(studies.STUDIES["two-frame-latency"], predictors=("no-such-weights", "mag10 x2"))
+    with pytest.raises(ValueError, match=r"no-such-weights \(no-such-weights.pt\)"):
+        studies.reproduce(unshipped, save=tmp_path / "x.json", progress=False)
     with pytest.raises(ValueError, match="start_frame = 100"):
         studies.reproduce(dataclasses.replace(studies.STUDIES["varying-wind"], start_frame=100),
                           save=tmp_path / "x.json", progress=False)
