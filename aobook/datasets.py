@@ -172,9 +172,9 @@ def generate_slopes(config, spec=TrainingSetSpec(), cache=True, progress=True, d
 
     Notes
     -----
-    Processes that ask for the same cached set at once take turns on a lock file
-    beside the cache folder (``fcntl.flock``): the first generates it, the others wait
-    and read it.
+    Processes that ask for the same cached set at once take turns on a lock file in
+    its cache folder (``.lock``, ``fcntl.flock``): the first generates the set, the
+    others wait and read it.
 
     Returns
     -------
@@ -184,12 +184,12 @@ def generate_slopes(config, spec=TrainingSetSpec(), cache=True, progress=True, d
     key = config_hash(config, asdict(spec), SIMULATOR_VERSION)
     if not cache:
         return _generate_slopes(config, spec, key, None, progress, device)
-    root = cache_dir() if cache is True else Path(cache)
-    root.mkdir(parents=True, exist_ok=True)
-    with open(root / f"slopes-{key}.lock", "w") as lock:
+    folder = (cache_dir() if cache is True else Path(cache)) / f"slopes-{key}"
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
-            return _generate_slopes(config, spec, key, root / f"slopes-{key}", progress, device)
+            return _generate_slopes(config, spec, key, folder, progress, device)
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
 

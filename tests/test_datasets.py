@@ -63,12 +63,12 @@ def test_cache_is_atomic_and_resumes(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         ds.generate_slopes(CONFIG, SPEC, cache=tmp_path, progress=False)
     folder = next(tmp_path.iterdir())
-    assert sorted(p.name for p in folder.iterdir()) == ["chunk-000000.npy", "chunk-000001.npy"]
+    assert sorted(p.name for p in folder.iterdir()) == [".lock", "chunk-000000.npy", "chunk-000001.npy"]
     calls["n"] = 10  # resume: only the last chunk is simulated
     resumed = ds.generate_slopes(CONFIG, SPEC, cache=tmp_path, progress=False)
     assert calls["n"] == 11
     assert np.array_equal(resumed, reference)
-    assert sorted(p.name for p in folder.iterdir()) == ["metadata.json", "slopes.npy"]
+    assert sorted(p.name for p in folder.iterdir()) == [".lock", "metadata.json", "slopes.npy"]
     # a second call reads the cache without simulating
     again = ds.generate_slopes(CONFIG, SPEC, cache=tmp_path, progress=False)
     assert calls["n"] == 11 and np.array_equal(again, reference)
@@ -101,4 +101,4 @@ def test_two_writers_of_one_cached_set_take_turns(tmp_path):
         first, second = (np.asarray(r.result()) for r in runs)
     np.testing.assert_array_equal(first, second)
     np.testing.assert_array_equal(first, ds.generate_slopes(config, spec, cache=False, progress=False))
-    assert not list(tmp_path.glob("slopes-*/chunk-*"))
+    assert not list(tmp_path.glob("slopes-*/chunk-*")) and list(tmp_path.glob("slopes-*/.lock"))
