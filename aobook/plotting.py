@@ -33,6 +33,7 @@ __all__ = [
     "set_style",
     "spot_mosaic",
     "subaperture_grid",
+    "summary_curve",
     "training_curves",
     "wfe_time_series",
 ]
@@ -604,6 +605,37 @@ def actuator_map(ax, surface, actuator_positions, label, unit, diameter, highlig
     ax.set_ylim(min(-half, positions[:, 1].min()) - pad, max(half, positions[:, 1].max()) + pad)
     ax.set_aspect("equal")
     return im
+
+
+def summary_curve(ax, frames, loop, **style):
+    """Draw one loop of a stored evaluation: its per-frame mean WFE with the standard error shaded.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        Axes to draw on.
+    frames : array_like, shape (time,)
+        Frame numbers.
+    loop : dict
+        One entry of the ``loops`` of :meth:`aobook.evaluation.LoopScores.summary` (or of
+        a results file): ``per_frame_mean_nm`` and ``per_frame_sem_nm``, lists in nm with
+        ``None`` for frames the loop has not reached.
+    **style
+        Line keywords, e.g. ``**loop_style("delayed")`` or ``label=..., color=...``.
+
+    Returns
+    -------
+    matplotlib.lines.Line2D
+        The mean's line (the band has its colour).
+    """
+    mean, sem = (np.array([np.nan if v is None else v for v in loop[key]], dtype=float)
+                 for key in ("per_frame_mean_nm", "per_frame_sem_nm"))
+    if mean.shape != (len(frames),) or sem.shape != mean.shape:
+        raise ValueError(f"the loop has {mean.shape[0]} per-frame means and {sem.shape[0]} standard errors; "
+                         f"expected {len(frames)} (one per frame)")
+    (line,) = ax.plot(frames, mean, **style)
+    ax.fill_between(frames, mean - sem, mean + sem, color=line.get_color(), alpha=0.2, linewidth=0)
+    return line
 
 
 def training_curves(ax, curves, ylabel, yscale="log", references=None, styles=None, legend=True):

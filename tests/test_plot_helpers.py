@@ -59,3 +59,14 @@ def test_subaperture_grid_outlines_every_subaperture():
     assert len(ax.patches) == 49 and len(ax.texts) == 49
     assert ax.get_xlabel() == "x [m]"
     plt.close(fig)
+
+
+def test_summary_curve_draws_a_stored_loop_with_its_band():
+    fig, ax = plt.subplots()
+    loop = {"per_frame_mean_nm": [None, 150.0, 149.0], "per_frame_sem_nm": [None, 1.0, 0.5]}
+    line = plotting.summary_curve(ax, np.arange(3), loop, **plotting.loop_style("delayed"))
+    assert np.isnan(line.get_ydata()[0]) and list(line.get_ydata()[1:]) == [150.0, 149.0]
+    assert line.get_label() == "delayed" and len(ax.collections) == 1
+    with pytest.raises(ValueError, match="expected 4"):
+        plotting.summary_curve(ax, np.arange(4), loop)
+    plt.close(fig)
