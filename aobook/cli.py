@@ -115,18 +115,6 @@ def _train(args):
     return 0
 
 
-def _write_json(path, record):
-    """Write a results file atomically: a temporary file beside it, then a rename."""
-    import json
-    from pathlib import Path
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n")
-    tmp.replace(path)
-
-
 def _compare_regimes(args):
     import json
     import time
@@ -135,7 +123,7 @@ def _compare_regimes(args):
 
     from aobook.config import SystemConfig
     from aobook.datasets import TrainingSetSpec, generate_slopes, training_arrays
-    from aobook.predictors import LSTMPredictor, predict_sequences
+    from aobook.predictors import LSTMPredictor, predict_sequences, write_json
     from aobook.training import TrainingRegime, train
 
     config = SystemConfig(magnitude=10.0)
@@ -168,7 +156,7 @@ def _compare_regimes(args):
         record["regimes"].append(row)
         print(json.dumps({k: row[k] for k in ("val_mse", "test_mse", "wall_s")} | {"regime": regime.name}),
               flush=True)
-    _write_json(args.save, record)
+    write_json(args.save, record)
     return 0
 
 
@@ -221,7 +209,7 @@ def _evaluate(args):
     from aobook.atmosphere import single_layer
     from aobook.config import SystemConfig
     from aobook.evaluation import check_protocol, score_predictors
-    from aobook.predictors import load_predictor, reference_predictors, sha256
+    from aobook.predictors import load_predictor, reference_predictors, sha256, write_json
 
     model, meta = load_predictor(args.weights, expected={"n_slopes": 72})
     latency = model.latency_frames
@@ -255,7 +243,7 @@ def _evaluate(args):
         diff, sem = scores.paired("predictive", reference)
         print(f"predictive - {reference}, per sequence: {diff:+.2f} +- {sem:.2f} nm")
     if args.save:
-        _write_json(args.save, record)
+        write_json(args.save, record)
     return 0
 
 

@@ -31,7 +31,7 @@ from aobook.datasets import TrainingSetSpec, generate_slopes, training_arrays, t
 from aobook.evaluation import score_predictors
 from aobook.loop import OpenLoopAO
 from aobook.predictors import LSTMPredictor, predict_sequences, reference_predictors
-from aobook.predictors.storage import _atomic_write
+from aobook.predictors.storage import write_json
 from aobook.training import TrainingRegime, train
 
 __all__ = ["DEFAULT_RECIPES", "RECIPES", "compare_recipes", "recipe", "wind_probe"]
@@ -173,10 +173,6 @@ def compare_recipes(save, names=DEFAULT_RECIPES, n_sequences=2500, n_test=500, e
     for speed, direction in winds:
         references[(speed, direction)] = reference_predictors(config, speed, direction)
 
-    def write():
-        text = json.dumps(record, indent=1) + "\n"
-        _atomic_write(save, lambda tmp: Path(tmp).write_text(text))
-
     for name in names:
         if name in record["recipes"]:
             continue
@@ -202,10 +198,10 @@ def compare_recipes(save, names=DEFAULT_RECIPES, n_sequences=2500, n_test=500, e
             record["loop_references"][f"{speed:g} m/s {direction:g} deg"] = {
                 k: scores.mean(k) for k in ("zero-delay", "delayed", "wind-known linear", "wind-blind linear")}
         record["recipes"][name] = row
-        write()
+        write_json(save, record)
         if progress:
             print(json.dumps({"recipe": name, "test_mse": row["test_mse"], "wall_s": round(wall),
                               "sigma_ratio": [round(r["sigma_over_sigma_bw"], 3) for r in row["loop"]]}),
                   flush=True)
-    write()
+    write_json(save, record)
     return record

@@ -32,7 +32,7 @@ from aobook.config import SystemConfig
 from aobook.evaluation import check_protocol, score_predictors
 from aobook.loop import OpenLoopAO, simulate
 from aobook.predictors import IteratedPredictor, LinearPredictor, StreamingLSTM, load_predictor
-from aobook.predictors.storage import _atomic_write, git_commit, sha256
+from aobook.predictors.storage import git_commit, sha256, write_json
 
 __all__ = ["STUDIES", "Scenario", "Study", "load_results", "reproduce", "scenario_references"]
 
@@ -306,6 +306,5 @@ def reproduce(study, save=None, progress=True, command=""):
             "wall_time_s": round(time.perf_counter() - t0, 1)}
         record.update(commit=git_commit(), command=command,
                       wall_time_s=round(sum(s["wall_time_s"] for s in record["scenarios"].values()), 1))
-        text = json.dumps(record, indent=1) + "\n"
-        _atomic_write(save, lambda tmp: Path(tmp).write_text(text))
+        write_json(save, record)
     return record

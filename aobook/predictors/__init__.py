@@ -25,7 +25,7 @@ from aobook.predictors.lstm import (
     format_lstm_info,
     lstm_flop,
 )
-from aobook.predictors.storage import git_commit, load_predictor, save_predictor, sha256
+from aobook.predictors.storage import git_commit, load_predictor, save_predictor, sha256, write_json
 from aobook.predictors.streaming import IteratedPredictor, StreamingLSTM, predict_sequences
 
 __all__ = [
@@ -47,4 +47,5 @@ __all__ = [
     "sha256",
     "wind_blind_spec",
     "wind_known_spec",
+    "write_json",
 ]

@@ -20,7 +20,7 @@ import torch
 
 from aobook.predictors.lstm import LSTMPredictor
 
-__all__ = ["git_commit", "load_predictor", "save_predictor", "sha256"]
+__all__ = ["git_commit", "load_predictor", "save_predictor", "sha256", "write_json"]
 
 #: Identifies a weights file written by :func:`save_predictor`.
 _FORMAT = "aobook-lstm-predictor"
@@ -63,6 +63,12 @@ def _atomic_write(path, write):
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+
+
+def write_json(path, record):
+    """Write a results record as JSON, atomically (whole or absent), creating its folder."""
+    text = json.dumps(record, indent=1) + "\n"
+    _atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def sha256(path):
