@@ -175,6 +175,14 @@ def _reproduce(args):
 
     if args.all == (args.study is not None):
         raise ValueError(f"give one study or --all; studies: {', '.join(STUDIES)}")
+    if args.all and args.scenario:
+        raise ValueError("--scenario needs one study, not --all")
+    if args.scenario:
+        allowed = [s.name for s in STUDIES[args.study].scenarios] if args.study in STUDIES else []
+        unknown = [name for name in args.scenario if name not in allowed]
+        if allowed and unknown:
+            raise ValueError(f"--scenario {unknown[0]!r} is not a scenario of {args.study!r}; allowed: "
+                             + ", ".join(repr(n) for n in allowed))
     names = list(STUDIES) if args.all else [args.study]
     if not set(names) <= set(STUDIES):
         raise ValueError(f"study {args.study!r} unknown; allowed: {', '.join(STUDIES)}")
@@ -187,7 +195,8 @@ def _reproduce(args):
             study = dataclasses.replace(study, n_sequences=args.sequences)
         save = args.save if args.save and not args.all else None
         try:
-            record = reproduce(study, save=save, command="python -m aobook reproduce " + " ".join(args.argv))
+            record = reproduce(study, save=save, command="python -m aobook reproduce " + " ".join(args.argv),
+                               scenarios=args.scenario)
         except ValueError as err:
             if not args.all:
                 raise
@@ -316,7 +325,10 @@ def _build_parser():
     rp.add_argument("study", nargs="?", default=None, help="study name (see aobook.studies.STUDIES)")
     rp.add_argument("--all", action="store_true", help="every study")
     rp.add_argument("--sequences", type=int, default=None,
-                    help="test sequences per scenario instead of the paper's 1000 (recorded)")
+                    help="test sequences per scenario instead of the study's (recorded)")
+    rp.add_argument("--scenario", action="append", default=None,
+                    help="run only this scenario (repeatable); processes given different scenarios "
+                         "can run at once and share the results file")
     rp.add_argument("--save", default=None, help="results file (data/results/STUDY.json)")
     rp.set_defaults(func=_reproduce)
     ev = sub.add_parser("evaluate", help="WFE of the predictive loop with saved weights")

@@ -20,6 +20,7 @@ import numpy as np
 from aobook.loop import OpenLoopAO, simulate
 from aobook.metrics import stabilisation_frame, standard_error
 from aobook.predictors.streaming import predict_sequences
+from aobook.wfs import IdealWFS
 
 __all__ = ["LoopScores", "check_protocol", "score_predictors"]
 
@@ -29,6 +30,13 @@ def _standard_error(wfe):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return standard_error(wfe)
+
+
+def _nanmean_frames(values):
+    """Per-frame mean over sequences, NaN (without numpy's warning) where no loop has a value."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(values, axis=0)
 
 
 def check_protocol(n_sequences, n_frames, start_frame, latency_frames=1, names=None):
@@ -78,11 +86,18 @@ class LoopScores:
         First frame of the means.
     latency_frames : int
         Delay of the delayed loop and horizon of the predictors.
+    slope_error : dict of str to dict of str to numpy.ndarray, optional
+        ``slope_error[reference][loop]``, shape (n_sequences, n_frames): RMS over the 72
+        slopes (mas) of what the loop applies at a frame against the reference slopes of
+        that frame, ``"measured"`` (the WFS's zero-delay measurement) or ``"ideal"`` (the
+        ideal Zernike WFS, :class:`aobook.wfs.IdealWFS`). Its square is the networks'
+        training metric.
     """
 
     wfe: dict
     start_frame: int
     latency_frames: int
+    slope_error: dict = None
 
     def per_sequence(self, name):
         """Mean WFE (nm) of each sequence over the frames from ``start_frame`` on."""
@@ -112,6 +127,13 @@ class LoopScores:
         sem = float(np.std(diff, ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else float("nan")
         return float(np.mean(diff)), sem
 
+    def slope_error_mean(self, reference, name):
+        """Mean RMS slope error (mas) of loop ``name`` against ``reference``, over sequences and
+        frames from the cut-off on, and its standard error over sequences."""
+        values = np.mean(self.slope_error[reference][name][:, self.start_frame:], axis=1)
+        sem = float(np.std(values, ddof=1) / np.sqrt(len(values))) if len(values) > 1 else float("nan")
+        return float(np.mean(values)), sem
+
     def summary(self):
         """A JSON-serialisable record of every loop and every pair of loops.
 
@@ -120,7 +142,9 @@ class LoopScores:
         ratio to the zero-delay loop's WFE on the same sequences, which cancels the
         turbulence's own fluctuation from frame to frame; :func:`metrics.stabilisation_frame`);
         ``paired["a - b"]`` the mean per-sequence difference of two loops and its
-        standard error (nm), for every ordered pair.
+        standard error (nm), for every ordered pair; with slope errors,
+        ``slope_error_mas[reference][name]`` their mean and standard error after the cut-off
+        and the per-frame means (mas).
         """
         sigma_bw = self.sigma("delayed")
         loops = {}
@@ -136,13 +160,23 @@ class LoopScores:
                                      for v, c in zip(_standard_error(wfe), counts)],
                 "stabilisation_frame": stabilisation_frame(wfe / self.wfe["zero-delay"])}
         paired = {f"{a} - {b}": list(self.paired(a, b)) for a in self.wfe for b in self.wfe if a != b}
-        return {"start_frame": self.start_frame, "latency_frames": self.latency_frames, "paired": paired,
-                "n_sequences": int(next(iter(self.wfe.values())).shape[0]),
-                "n_frames": int(next(iter(self.wfe.values())).shape[1]), "sigma_bw_nm": sigma_bw, "loops": loops}
+        out = {"start_frame": self.start_frame, "latency_frames": self.latency_frames, "paired": paired,
+               "n_sequences": int(next(iter(self.wfe.values())).shape[0]),
+               "n_frames": int(next(iter(self.wfe.values())).shape[1]), "sigma_bw_nm": sigma_bw, "loops": loops}
+        if self.slope_error:
+            out["slope_error_mas"] = {
+                reference: {name: {"mean_mas": mean, "sem_mas": sem,
+                                   "per_frame_mean_mas": [None if not np.isfinite(v) else round(float(v), 4)
+                                                          for v in _nanmean_frames(values)]}
+                            for name, values in errors.items()
+                            for mean, sem in [self.slope_error_mean(reference, name)]}
+                for reference, errors in self.slope_error.items()}
+        return out
 
 
 def score_predictors(config, profile, predictors, n_sequences=1000, n_frames=100, seed=2026, start_frame=30,
-                     latency_frames=1, system=None, progress=False, wind_speed=None, wind_direction=None):
+                     latency_frames=1, system=None, progress=False, wind_speed=None, wind_direction=None,
+                     slope_errors=False):
     """The paper's test protocol for one scenario: every loop on the same unseen sequences.
 
     Parameters
@@ -170,6 +204,9 @@ def score_predictors(config, profile, predictors, n_sequences=1000, n_frames=100
         Show a tqdm bar.
     wind_speed, wind_direction : array_like, optional
         Per-sequence or per-frame winds, as for :func:`aobook.loop.simulate`.
+    slope_errors : bool
+        Also score every loop's RMS slope error against the measured slopes and
+        against the ideal Zernike WFS (modes 2-36) of each frame (``LoopScores.slope_error``).
 
     Returns
     -------
@@ -181,9 +218,16 @@ def score_predictors(config, profile, predictors, n_sequences=1000, n_frames=100
             raise ValueError(f"predictor {name!r} predicts {predictor.latency_frames} frames ahead, "
                              f"the test has latency_frames = {latency_frames}")
     system = system or OpenLoopAO(config)
+    references = {}
+    if slope_errors:
+        ideal = IdealWFS(config)
+        references = {"measured": lambda phase, slopes: slopes, "ideal": lambda phase, slopes: ideal.measure(phase)}
     result = simulate(config, profile, n_sequences, n_frames, seed=seed, latencies=(0, latency_frames),
                       system=system, progress=progress, wind_speed=wind_speed, wind_direction=wind_direction,
-                      predictors={name: (lambda s, p=p: predict_sequences(p, s)) for name, p in predictors.items()})
-    wfe = {"zero-delay": result.wfe["latency 0"], "delayed": result.wfe[f"latency {latency_frames}"]}
-    wfe.update({name: result.wfe[name] for name in predictors})
-    return LoopScores(wfe=wfe, start_frame=start_frame, latency_frames=latency_frames)
+                      predictors={name: (lambda s, p=p: predict_sequences(p, s)) for name, p in predictors.items()},
+                      slope_references=references)
+    loop_names = {"zero-delay": "latency 0", "delayed": f"latency {latency_frames}", **{n: n for n in predictors}}
+    wfe = {name: result.wfe[key] for name, key in loop_names.items()}
+    slope_error = {ref: {name: 1e3 * errors[key] for name, key in loop_names.items()}
+                   for ref, errors in result.slope_error.items()}
+    return LoopScores(wfe=wfe, start_frame=start_frame, latency_frames=latency_frames, slope_error=slope_error or None)

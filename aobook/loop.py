@@ -165,10 +165,15 @@ class SimulationResult:
         predictor's name.
     slopes : numpy.ndarray, shape (n_sequences, n_frames, n_slopes), float32
         Measured (noisy) slopes in arcsec.
+    slope_error : dict of str to dict of str to numpy.ndarray, shape (n_sequences, n_frames)
+        ``slope_error[reference][loop]``: RMS over the slopes (arcsec) of the difference
+        between what each loop applies at a frame and the reference slopes of that frame
+        (``simulate(slope_references=...)``); NaN on frames a loop has not reached.
     """
 
     wfe: dict = field(default_factory=dict)
     slopes: np.ndarray = None
+    slope_error: dict = field(default_factory=dict)
 
 
 def mean_wfe(wfe, start_frame=0):
@@ -231,7 +236,8 @@ def simulate_chunk(wfs, profile, n_sequences, n_frames, seed_sequence, wind_spee
 
 
 def simulate(config, profile, n_sequences, n_frames, seed=0, latencies=(0, 1, 2), predictors=None,
-             system=None, chunk_sequences=16, progress=True, wind_speed=None, wind_direction=None):
+             system=None, chunk_sequences=16, progress=True, wind_speed=None, wind_direction=None,
+             slope_references=None):
     """Simulate open-loop sequences and the WFE of several loops from the same phase.
 
     Parameters
@@ -259,6 +265,11 @@ def simulate(config, profile, n_sequences, n_frames, seed=0, latencies=(0, 1, 2)
     wind_speed, wind_direction : array_like, optional
         Per-sequence or per-frame winds, as for :func:`aobook.atmosphere.phase_frames`
         (sliced per chunk along the first axis when they have one).
+    slope_references : dict of str to callable, optional
+        ``name -> g(phase, slopes) -> reference slopes`` of shape (b, n_frames, n_slopes)
+        in arcsec, e.g. the measured slopes themselves or an ideal WFS's
+        (:class:`aobook.wfs.IdealWFS`); every loop's RMS slope error against each is
+        returned in ``slope_error``.
 
     Returns
     -------
@@ -276,6 +287,9 @@ def simulate(config, profile, n_sequences, n_frames, seed=0, latencies=(0, 1, 2)
     names = [f"latency {k}" for k in latencies] + list(predictors)
     for name in names:
         result.wfe[name] = np.empty((n_sequences, n_frames))
+    slope_references = slope_references or {}
+    result.slope_error = {ref: {name: np.empty((n_sequences, n_frames)) for name in names}
+                          for ref in slope_references}
     bar = tqdm(total=n_sequences, desc="simulating", unit="seq", disable=not progress)
     for c, child in enumerate(children):
         lo, hi = c * chunk_sequences, min((c + 1) * chunk_sequences, n_sequences)
@@ -285,6 +299,10 @@ def simulate(config, profile, n_sequences, n_frames, seed=0, latencies=(0, 1, 2)
         applied.update({name: f(slopes) for name, f in predictors.items()})
         for name, value in system.wfe(phase, applied).items():
             result.wfe[name][lo:hi] = value
+        for ref, reference in slope_references.items():
+            target = reference(phase, slopes)
+            for name, value in applied.items():
+                result.slope_error[ref][name][lo:hi] = np.sqrt(np.mean((value - target) ** 2, axis=-1))
         result.slopes[lo:hi] = slopes
         bar.update(hi - lo)
     bar.close()

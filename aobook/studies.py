@@ -1,9 +1,9 @@
 """The paper's studies as data, and the run that reproduces each one at full scale.
 
-Each study of Liu et al. (section 4) is one :class:`Study` (the guide-star SNR study, a
-sweep over magnitudes with three networks, is not defined here yet): the system, the scenarios
-(atmosphere and per-frame wind schedule), the test protocol (sequences, frames, seed,
-cut-off frame, latency), the predictors and the paper's values. The command line
+Each study of Liu et al. (section 4) is one :class:`Study`: the system, the scenarios
+(atmosphere, per-frame wind schedule and, for the guide-star SNR sweep, the test's
+magnitude), the test protocol (sequences, frames, seed, cut-off frame, latency), the
+predictors and the paper's values. The command line
 (``python -m aobook reproduce STUDY``) and the study's chapter both read it from
 :data:`STUDIES`, so a study is defined once.
 
@@ -19,6 +19,7 @@ matches the study's definition and the weights on disk.
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import json
 import time
 from dataclasses import dataclass, field
@@ -59,6 +60,10 @@ class Scenario:
         every test sequence alike, as the paper's synthetic sequences (section 4.3).
     profile_seed : int
         Seed of the ESO profile's random integer directions.
+    magnitude : float, optional
+        Guide-star magnitude of this scenario's test; the study's when None.
+    noise : bool
+        ``False`` tests with the noise-free WFS (no photon and no read noise).
     """
 
     name: str
@@ -69,6 +74,8 @@ class Scenario:
     speed_schedule: tuple | None = None
     direction_schedule: tuple | None = None
     profile_seed: int = 35
+    magnitude: float | None = None
+    noise: bool = True
 
     def layer_profile(self, r0):
         """The :class:`~aobook.atmosphere.LayerProfile` of this scenario at Fried parameter ``r0`` (m)."""
@@ -123,6 +130,9 @@ class Study:
         Sequences each scenario's linear predictors are fitted on (600 of ``n_frames``
         for the wind-known one, 60,000 frames; 600 of 60 frames and their reversals for
         the wind-blind one).
+    slope_errors : bool
+        Also score every loop's RMS slope error (mas) against the measured and the
+        ideal-WFS slopes (:func:`aobook.evaluation.score_predictors`).
     """
 
     name: str
@@ -138,6 +148,12 @@ class Study:
     n_frames: int = 100
     seed: int = 2026
     n_fit: int = 600
+    slope_errors: bool = False
+
+    def config(self, scenario):
+        """The :class:`~aobook.config.SystemConfig` a scenario is tested with."""
+        magnitude = self.magnitude if scenario.magnitude is None else scenario.magnitude
+        return SystemConfig(magnitude=magnitude, noise=scenario.noise)
 
     def to_dict(self):
         """The definition as a JSON-serialisable dictionary (what a results file must match)."""
@@ -153,11 +169,21 @@ class Study:
 _SPEEDS = (12.5, 10.0, 15.0, 11.0, 14.5, 10.5, 13.5, 15.0, 11.5)
 _DIRECTIONS = (0.0, 45.0, 10.0, 40.0, 0.0, 35.0, 15.0, 45.0, 5.0)
 
+#: Test magnitudes of the guide-star SNR sweep: the paper's 6 to 10, extended until WFS
+#: noise dominates our loop as it did the paper's at magnitude 10.
+_MAGNITUDES = tuple(float(m) for m in range(5, 15))
+
 STUDIES = {
     study.name: study for study in (
         Study("training-regime", "4.1", magnitude=10.0, r0=0.16, start_frame=12,
               scenarios=(Scenario("15 m/s, 0 deg"),),
               paper={"delayed": 253.9, "mag10": 244.3, "zero-delay": 243.4}),
+        Study("guide-star-snr", "4.2", magnitude=6.0, r0=0.16, start_frame=30,
+              predictors=("mag10", "mag8", "noise-free"), slope_errors=True, n_sequences=500, n_fit=300,
+              scenarios=tuple(Scenario(f"magnitude {m:g}", magnitude=m) for m in _MAGNITUDES)
+              + (Scenario("noise-free WFS", noise=False),),
+              paper={"mag10 sigma_pred max": 40.0, "mag10 sigma_pred min": 19.9, "sigma_bw mean": 78.3,
+                     "sigma_bw std": 4.4, "zero-delay at magnitude 6": 157.1, "zero-delay at magnitude 10": 243.4}),
         Study("varying-wind", "4.3", magnitude=6.0, r0=0.16, start_frame=20,
               scenarios=(Scenario("speed switching", speed_schedule=_SPEEDS),
                          Scenario("direction switching", direction_schedule=_DIRECTIONS))),
@@ -258,7 +284,32 @@ def load_results(study, path=None):
     return record
 
 
-def reproduce(study, save=None, progress=True, command=""):
+def _merge_scenario(save, base, scenario_name, result, identity):
+    """Add one scenario's result to the results file, re-read under a lock.
+
+    Runs of other scenarios of the same study (``reproduce(scenarios=...)`` in parallel
+    processes) write the same file; each re-reads it under ``fcntl.flock`` on
+    ``save.lock`` and keeps the scenarios the others wrote, when they match.
+    """
+    save.parent.mkdir(parents=True, exist_ok=True)
+    with open(save.with_name(save.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            record = base
+            if save.exists():
+                old = json.loads(save.read_text())
+                if old.get("study") == base["study"] and old.get("weights") == identity:
+                    record = old
+            record["scenarios"][scenario_name] = result
+            record.update(commit=git_commit(), command=base["command"],
+                          wall_time_s=round(sum(s["wall_time_s"] for s in record["scenarios"].values()), 1))
+            write_json(save, record)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    return record
+
+
+def reproduce(study, save=None, progress=True, command="", scenarios=None):
     """Run every scenario of ``study`` with its protocol and write its results file.
 
     Parameters
@@ -272,39 +323,50 @@ def reproduce(study, save=None, progress=True, command=""):
         Show a bar over the scenarios and one per simulation.
     command : str
         The command line, recorded.
+    scenarios : sequence of str, optional
+        Names of the scenarios to run (default: all). Processes given disjoint subsets
+        can run at once: each merges its scenarios into the file under a lock.
 
     Returns
     -------
     dict
-        The record written.
+        The record written (every scenario in the file, not only this run's).
     """
     check_protocol(study.n_sequences, study.n_frames, study.start_frame, study.latency_frames)
+    names = [s.name for s in study.scenarios]
+    if scenarios is not None:
+        unknown = [name for name in scenarios if name not in names]
+        if unknown or not scenarios:
+            raise ValueError(f"scenarios = {list(scenarios)!r}: give names of {study.name!r}'s scenarios: "
+                             + ", ".join(repr(n) for n in names))
+    wanted = [s for s in study.scenarios if scenarios is None or s.name in scenarios]
     save = Path(save) if save is not None else DATA / "results" / f"{study.name}.json"
     networks, identity = _network_predictors(study)
-    record = {"study": study.to_dict(), "weights": identity, "scenarios": {}}
+    record = {"study": study.to_dict(), "weights": identity, "scenarios": {}, "command": command}
     if save.exists():
         old = json.loads(save.read_text())
         if old.get("study") == record["study"] and old.get("weights") == identity:
             record = old
-    config = SystemConfig(magnitude=study.magnitude)
-    system = OpenLoopAO(config)
-    bar = tqdm(study.scenarios, desc=f"reproduce {study.name}", unit="scenario", disable=not progress)
+    bar = tqdm(wanted, desc=f"reproduce {study.name}", unit="scenario", disable=not progress)
+    systems = {}
     for scenario in bar:
         if scenario.name in record["scenarios"]:
             continue
         t0 = time.perf_counter()
+        config = study.config(scenario)
+        if config not in systems:
+            systems[config] = OpenLoopAO(config)
+        system = systems[config]
         refs = scenario_references(config, study, scenario, study.latency_frames, progress=progress)
         speed, direction = scenario.winds(study.n_sequences, study.n_frames)
         scores = score_predictors(config, scenario.layer_profile(study.r0), {**networks, **refs}, study.n_sequences,
                                   study.n_frames, seed=study.seed, start_frame=study.start_frame,
                                   latency_frames=study.latency_frames, system=system, progress=progress,
-                                  wind_speed=speed, wind_direction=direction)
-        record["scenarios"][scenario.name] = {
+                                  wind_speed=speed, wind_direction=direction, slope_errors=study.slope_errors)
+        result = {
             **scores.summary(), "linear": {k: p.metadata for k, p in refs.items()},
             "wind_speed_per_frame": None if speed is None else speed[0].tolist(),
             "wind_direction_per_frame": None if direction is None else direction[0].tolist(),
-            "wall_time_s": round(time.perf_counter() - t0, 1)}
-        record.update(commit=git_commit(), command=command,
-                      wall_time_s=round(sum(s["wall_time_s"] for s in record["scenarios"].values()), 1))
-        write_json(save, record)
+            "wall_time_s": round(time.perf_counter() - t0, 1), "command": command}
+        record = _merge_scenario(save, {**record, "command": command}, scenario.name, result, identity)
     return record

@@ -50,3 +50,11 @@ def test_evaluate_prints_every_loop_then_the_sigmas(tmp_path):
     assert set(record["loops"]) == set(names) and record["discard"] == 30
     assert record["loops"]["delayed"]["sigma_nm"] == pytest.approx(record["sigma_bw_nm"])
     assert record["linear"]["wind-known linear"]["fitting_set"]["wind_speed_range"] == [15.0, 15.0]
+
+
+def test_reproduce_refuses_an_unknown_scenario_by_its_flag():
+    run = subprocess.run([sys.executable, "-m", "aobook", "reproduce", "guide-star-snr", "--scenario", "magnitude 99"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2
+    assert "--scenario 'magnitude 99' is not a scenario of 'guide-star-snr'" in run.stderr
+    assert "'noise-free WFS'" in run.stderr and "Traceback" not in run.stderr

@@ -9,8 +9,9 @@ import pytest
 from aobook.atmosphere import single_layer
 from aobook.config import SystemConfig
 from aobook.evaluation import check_protocol, score_predictors
-from aobook.loop import OpenLoopAO, mean_wfe, simulate
+from aobook.loop import OpenLoopAO, mean_wfe, simulate, simulate_chunk
 from aobook.predictors import LinearPredictor
+from aobook.wfs import IdealWFS
 
 
 @pytest.fixture(scope="module")
@@ -67,3 +68,28 @@ def test_command_line_refuses_runs_with_empty_means(command, args, flag):
     assert run.returncode == 2, run.stdout + run.stderr
     assert flag in run.stderr and "must be" in run.stderr
     assert "nan" not in run.stdout.lower() and "Traceback" not in run.stderr
+
+
+def test_slope_errors_against_the_measurement_and_the_ideal_wfs():
+    """Against the measurement the zero-delay loop has no error and the delayed loop the
+    frame-to-frame change; against the ideal WFS the zero-delay error is the measured
+    slopes' distance from the Zernike slopes of the same phase, and noise adds to it."""
+    profile, config = single_layer(wind_speed=15.0), SystemConfig(magnitude=12.0)
+    noisy = score_predictors(config, profile, {}, n_sequences=4, n_frames=12, seed=3, start_frame=2,
+                             slope_errors=True)
+    free = score_predictors(SystemConfig(magnitude=12.0, noise=False), profile, {}, n_sequences=4, n_frames=12,
+                            seed=3, start_frame=2, slope_errors=True)
+    assert np.all(noisy.slope_error["measured"]["zero-delay"] == 0.0)
+    # the same draws as score_predictors' one chunk of sequences
+    phase, slopes = simulate_chunk(OpenLoopAO(config).wfs, profile, 4, 12, np.random.SeedSequence(3).spawn(1)[0])
+    change = 1e3 * np.sqrt(np.mean(np.diff(slopes, axis=1) ** 2, axis=-1))       # arcsec to mas
+    np.testing.assert_allclose(noisy.slope_error["measured"]["delayed"][:, 1:], change, rtol=1e-5)
+    distance = 1e3 * np.sqrt(np.mean((slopes - IdealWFS(config).measure(phase)) ** 2, axis=-1))
+    np.testing.assert_allclose(noisy.slope_error["ideal"]["zero-delay"], distance, rtol=1e-5)
+    assert np.all(np.isnan(noisy.slope_error["ideal"]["delayed"][:, 0]))            # nothing applied yet
+    # aliasing and centroiding leave an error without noise; noise at magnitude 12 adds to it
+    assert 0 < free.slope_error_mean("ideal", "zero-delay")[0] < noisy.slope_error_mean("ideal", "zero-delay")[0]
+    summary = noisy.summary()["slope_error_mas"]
+    assert summary["measured"]["zero-delay"]["mean_mas"] == 0.0
+    assert summary["ideal"]["delayed"]["per_frame_mean_mas"][0] is None
+    assert summary["ideal"]["delayed"]["mean_mas"] == pytest.approx(noisy.slope_error_mean("ideal", "delayed")[0])

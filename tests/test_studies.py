@@ -8,12 +8,16 @@ import pytest
 
 from aobook import studies
 from aobook.atmosphere import LayerProfile
+from aobook.config import SystemConfig
 
 
 def test_every_study_is_defined_once_with_a_valid_protocol():
-    assert set(studies.STUDIES) == {"training-regime", "varying-wind", "multi-layer", "two-frame-latency"}
+    assert set(studies.STUDIES) == {"training-regime", "guide-star-snr", "varying-wind", "multi-layer",
+                                    "two-frame-latency"}
     for name, study in studies.STUDIES.items():
-        assert study.name == name and study.n_sequences == 1000 and study.n_frames == 100
+        # the sweep over 11 guide-star conditions runs 500 sequences in each
+        assert study.name == name and study.n_sequences == (500 if name == "guide-star-snr" else 1000)
+        assert study.n_frames == 100
         for scenario in study.scenarios:
             assert isinstance(scenario.layer_profile(study.r0), LayerProfile)
         json.dumps(study.to_dict())
@@ -27,6 +31,30 @@ def test_every_study_is_defined_once_with_a_valid_protocol():
     assert direction is None and speed.shape == (40, 100) and np.all(speed == speed[0])
     assert np.all(speed[0, :20] == speed[0, 0]) and len(set(speed[0, 20:30])) == 1 and speed[0, 30] != speed[0, 29]
     assert np.all((speed >= 10.0) & (speed <= 15.0))
+    snr = studies.STUDIES["guide-star-snr"]
+    configs = [snr.config(s) for s in snr.scenarios]
+    assert [c.magnitude for c in configs[:-1]] == [float(m) for m in range(5, 15)] and all(c.noise for c in configs[:-1])
+    assert configs[-1].noise is False and configs[-1].magnitude == snr.magnitude
+    assert snr.config(studies.Scenario("x")) == SystemConfig(magnitude=6.0)
+
+
+def test_scenarios_run_in_parts_merge_into_one_file(tmp_path, monkeypatch):
+    monkeypatch.setenv("AOBOOK_CACHE", str(tmp_path / "cache"))
+    snr = studies.STUDIES["guide-star-snr"]
+    study = dataclasses.replace(snr, predictors=("mag10",), n_sequences=3, n_frames=36, n_fit=20,
+                                scenarios=(snr.scenarios[-1], snr.scenarios[8]))
+    save = tmp_path / "snr.json"
+    first = studies.reproduce(study, save=save, progress=False, scenarios=["magnitude 13"])
+    assert set(first["scenarios"]) == {"magnitude 13"} and studies.load_results(study, save) is None
+    record = studies.reproduce(study, save=save, progress=False, scenarios=["noise-free WFS"])
+    assert set(record["scenarios"]) == {"magnitude 13", "noise-free WFS"}
+    assert studies.load_results(study, save) == json.loads(save.read_text())
+    errors = {name: r["slope_error_mas"] for name, r in record["scenarios"].items()}
+    assert set(errors["magnitude 13"]) == {"measured", "ideal"}
+    ideal_zero = {name: e["ideal"]["zero-delay"]["mean_mas"] for name, e in errors.items()}
+    assert ideal_zero["noise-free WFS"] < ideal_zero["magnitude 13"]       # the same phase, and noise on top
+    with pytest.raises(ValueError, match="'magnitude 99'.*'noise-free WFS', 'magnitude 13'"):
+        studies.reproduce(study, save=save, progress=False, scenarios=["magnitude 99"])
 
 
 def test_reproduce_writes_resumes_and_matches(tmp_path, monkeypatch):
