@@ -127,10 +127,16 @@ class LoopScores:
         sem = float(np.std(diff, ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else float("nan")
         return float(np.mean(diff)), sem
 
-    def slope_error_mean(self, reference, name):
+    def slope_error_mean(self, reference, name, minus=None):
         """Mean RMS slope error (mas) of loop ``name`` against ``reference``, over sequences and
-        frames from the cut-off on, and its standard error over sequences."""
+        frames from the cut-off on, and its standard error over sequences.
+
+        With ``minus``, the mean per-sequence difference from that loop's error and its
+        standard error (paired, as :meth:`paired`).
+        """
         values = np.mean(self.slope_error[reference][name][:, self.start_frame:], axis=1)
+        if minus is not None:
+            values = values - np.mean(self.slope_error[reference][minus][:, self.start_frame:], axis=1)
         sem = float(np.std(values, ddof=1) / np.sqrt(len(values))) if len(values) > 1 else float("nan")
         return float(np.mean(values)), sem
 
@@ -143,8 +149,8 @@ class LoopScores:
         turbulence's own fluctuation from frame to frame; :func:`metrics.stabilisation_frame`);
         ``paired["a - b"]`` the mean per-sequence difference of two loops and its
         standard error (nm), for every ordered pair; with slope errors,
-        ``slope_error_mas[reference][name]`` their mean and standard error after the cut-off
-        and the per-frame means (mas).
+        ``slope_error_mas[reference][name]`` their mean and standard error after the cut-off,
+        the paired difference from the zero-delay loop's and the per-frame means (mas).
         """
         sigma_bw = self.sigma("delayed")
         loops = {}
@@ -166,6 +172,8 @@ class LoopScores:
         if self.slope_error:
             out["slope_error_mas"] = {
                 reference: {name: {"mean_mas": mean, "sem_mas": sem,
+                                   "minus_zero_delay_mas": list(self.slope_error_mean(reference, name,
+                                                                                      minus="zero-delay")),
                                    "per_frame_mean_mas": [None if not np.isfinite(v) else round(float(v), 4)
                                                           for v in _nanmean_frames(values)]}
                             for name, values in errors.items()

@@ -93,3 +93,5 @@ def test_slope_errors_against_the_measurement_and_the_ideal_wfs():
     assert summary["measured"]["zero-delay"]["mean_mas"] == 0.0
     assert summary["ideal"]["delayed"]["per_frame_mean_mas"][0] is None
     assert summary["ideal"]["delayed"]["mean_mas"] == pytest.approx(noisy.slope_error_mean("ideal", "delayed")[0])
+    gap = summary["ideal"]["delayed"]["mean_mas"] - summary["ideal"]["zero-delay"]["mean_mas"]
+    assert summary["ideal"]["delayed"]["minus_zero_delay_mas"][0] == pytest.approx(gap)
