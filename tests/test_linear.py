@@ -91,3 +91,43 @@ def test_bad_input_is_refused_with_the_parameter_named():
         model.step(slopes[:2, 0])
     with pytest.raises(ValueError, match="weights have shape"):
         LinearPredictor(np.zeros((10, 12)), n_history=1)
+
+
+def test_eof_with_every_mode_is_least_squares_and_truncation_sets_the_rank():
+    slopes = drifting(noise=0.3, seed=5)
+    full = LinearPredictor.fit(slopes, n_history=2, ridge=0.0, dtype="float64")
+    eof = LinearPredictor.fit(slopes, n_history=2, n_modes=24, dtype="float64")
+    np.testing.assert_allclose(eof.weights, full.weights, atol=1e-8)
+    assert eof.metadata["n_modes"] == 24 and "ridge" not in eof.metadata
+    low = LinearPredictor.fit(slopes, n_history=2, n_modes=5, dtype="float64")
+    assert np.linalg.matrix_rank(low.weights[:-1], tol=1e-8) == 5
+    # the constant restores the means: a constant offset of every slope is predicted exactly
+    shifted = LinearPredictor.fit(slopes + 2.0, n_history=2, n_modes=5, dtype="float64")
+    x = np.concatenate([slopes[:, 5] + 2.0, slopes[:, 4] + 2.0, np.ones((40, 1))], axis=1)
+    x0 = np.concatenate([slopes[:, 5], slopes[:, 4], np.ones((40, 1))], axis=1)
+    assert np.mean(x @ shifted.weights - 2.0) == pytest.approx(np.mean(x0 @ low.weights), abs=0.05)
+    with pytest.raises(ValueError, match=r"n_modes = 25 must be in \[1, 24\]"):
+        LinearPredictor.fit(slopes, n_history=2, n_modes=25)
+
+
+def test_select_eof_keeps_the_modes_the_signal_needs():
+    """Three modes rotating in 12 slopes (an AR(1) process), under white noise on all 12:
+    the signal lives in 3 EOFs per frame, the noise in every direction."""
+    rng = np.random.default_rng(6)
+    n, n_time = 12, 30                      # few sequences: a full regression overfits the noise
+    mixing = np.linalg.qr(rng.standard_normal((12, 3)))[0].T                     # (3, 12), orthonormal rows
+    c, s_ = np.cos(0.4), np.sin(0.4)
+    rotate = 0.97 * np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+    modes = np.zeros((n, n_time, 3))
+    modes[:, 0] = rng.standard_normal((n, 3))
+    for t in range(1, n_time):
+        modes[:, t] = modes[:, t - 1] @ rotate.T + 0.25 * rng.standard_normal((n, 3))
+    noisy = modes @ mixing + 0.5 * rng.standard_normal((n, n_time, 12))
+    model = LinearPredictor.select(noisy, histories=(1, 2), n_modes=(1, 3, 6, 12, 24), dtype="float64")
+    assert model.metadata["n_modes"] in (3, 6)              # the signal's 3 modes per frame read
+    assert {row.get("n_modes") for row in model.metadata["selection"]} == {1, 3, 6, 12, 24}
+    assert not any(row["n_history"] == 1 and row["n_modes"] == 24 for row in model.metadata["selection"])
+    ridge = LinearPredictor.select(noisy, histories=(1, 2), ridges=(0.0,), dtype="float64")
+    assert model.metadata["val_mse"] < ridge.metadata["val_mse"]        # truncation filters the noise
+    with pytest.raises(ValueError, match="n_modes"):
+        LinearPredictor.select(noisy, histories=(1,), n_modes=(0,))

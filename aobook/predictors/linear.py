@@ -18,6 +18,12 @@ on the wind-blind line; the paper's claim is that an LSTM does better.
 
 The history length ``n`` and the ridge are chosen on a validation split of the fitting
 sequences (:meth:`LinearPredictor.select`) and recorded in ``metadata``.
+
+The **EOF** predictor of Guyon & Males (2017) is the same regression regularised by
+truncation instead of a ridge: the least-squares solution restricted to the
+``n_modes`` leading principal directions of the history (the right singular vectors
+of the history matrix, the empirical orthogonal functions). ``fit(..., n_modes=k)`` and
+``select(..., n_modes=(...))`` give it; the streaming filter is the same matrix.
 """
 
 from __future__ import annotations
@@ -75,6 +81,43 @@ def _solve(gram, cross, ridge):
     return np.linalg.solve(regularised, cross)
 
 
+def _centred(gram, cross):
+    """The slope block of ``X^T X`` and ``X^T Y`` about their means, and the means.
+
+    ``gram``'s last row and column belong to the constant regressor, so they hold the
+    row count and the sums of the regressors (and ``cross``'s last row the sums of the
+    targets).
+    """
+    n_rows = gram[-1, -1]
+    mean_x, mean_y = gram[:-1, -1] / n_rows, cross[-1] / n_rows
+    return (gram[:-1, :-1] - n_rows * np.outer(mean_x, mean_x), cross[:-1] - n_rows * np.outer(mean_x, mean_y),
+            mean_x, mean_y)
+
+
+def _solve_truncated(gram, cross, n_modes, basis=None):
+    """Least squares on the ``n_modes`` leading EOFs of the centred history; the constant restores the means.
+
+    ``basis`` (eigenvalues and eigenvectors of the centred slope block, largest first)
+    may be passed to reuse one decomposition over several truncations.
+    """
+    gram_c, cross_c, mean_x, mean_y = _centred(gram, cross)
+    values, vectors = basis if basis is not None else _eofs(gram_c)
+    k = int(n_modes)
+    if not 1 <= k <= len(values):
+        raise ValueError(f"n_modes = {n_modes!r} must be in [1, {len(values)}] (history frames x slopes)")
+    lead = vectors[:, :k]
+    w = lead @ ((lead.T @ cross_c) / values[:k, None])
+    return np.vstack([w, mean_y - mean_x @ w])
+
+
+def _eofs(gram_c):
+    """Eigenvalues and eigenvectors of a centred Gram matrix, largest first, eigenvalues floored above zero."""
+    values, vectors = np.linalg.eigh(gram_c)
+    order = np.argsort(values)[::-1]
+    values = np.maximum(values[order], values.max() * 1e-12)
+    return values, vectors[:, order]
+
+
 class LinearPredictor:
     """Ridge LMMSE predictor of ``s_{t+L}`` from the ``n_history`` last frames, streaming.
 
@@ -126,8 +169,8 @@ class LinearPredictor:
         self.reset(1)
 
     @classmethod
-    def fit(cls, slopes, n_history=5, latency_frames=1, ridge=1e-4, dtype="float32"):
-        """Fit by ridge least squares on slope sequences.
+    def fit(cls, slopes, n_history=5, latency_frames=1, ridge=1e-4, dtype="float32", n_modes=None):
+        """Fit by ridge least squares, or by truncation to the leading EOFs, on slope sequences.
 
         Parameters
         ----------
@@ -143,6 +186,11 @@ class LinearPredictor:
             (1e-4: a light touch that only tames the near-null directions).
         dtype : {"float32", "float64"}
             Precision of :meth:`step`.
+        n_modes : int, optional
+            The EOF predictor (Guyon & Males 2017): least squares restricted to the
+            ``n_modes`` leading principal directions of the centred history
+            (``n_history * n_slopes`` at most) instead of the ridge, which is then
+            ignored.
 
         Returns
         -------
@@ -152,14 +200,18 @@ class LinearPredictor:
             raise ValueError(f"ridge = {ridge!r} must be >= 0")
         slopes = _check_slopes(slopes, int(n_history), int(latency_frames))
         gram, cross, n_rows = _normal_equations(slopes, int(n_history), int(latency_frames))
-        meta = {"n_history": int(n_history), "ridge": float(ridge), "latency_frames": int(latency_frames),
+        meta = {"n_history": int(n_history), "latency_frames": int(latency_frames),
                 "n_sequences": int(slopes.shape[0]), "n_frames": int(slopes.shape[1]), "n_rows": int(n_rows)}
-        return cls(_solve(gram, cross, ridge), n_history, latency_frames, meta, dtype)
+        if n_modes is None:
+            meta["ridge"] = float(ridge)
+            return cls(_solve(gram, cross, ridge), n_history, latency_frames, meta, dtype)
+        meta["n_modes"] = int(n_modes)
+        return cls(_solve_truncated(gram, cross, n_modes), n_history, latency_frames, meta, dtype)
 
     @classmethod
     def select(cls, slopes, histories=(1, 2, 3, 5, 8), ridges=(1e-6, 1e-4, 1e-2), latency_frames=1,
-               val_fraction=0.2, seed=0, dtype="float32"):
-        """Choose the history and ridge on a validation split, then refit on everything.
+               val_fraction=0.2, seed=0, dtype="float32", n_modes=None):
+        """Choose the history and the regularisation on a validation split, then refit on everything.
 
         Every candidate is fitted on the same training sequences with the same targets
         (the frames from ``max(histories) - 1 + latency_frames`` on) and scored by its
@@ -182,6 +234,9 @@ class LinearPredictor:
             Seed of the split.
         dtype : {"float32", "float64"}
             Precision of :meth:`step`.
+        n_modes : sequence of int, optional
+            Select the EOF predictor instead: candidate numbers of leading EOFs kept,
+            each used with every history it fits in (``ridges`` are then ignored).
 
         Returns
         -------
@@ -209,16 +264,26 @@ class LinearPredictor:
         gram, cross, _ = _normal_equations(slopes[train_idx], n_max, int(latency_frames), first)
         x_val, y_val = _lagged(np.asarray(slopes[val_idx], dtype=np.float64), n_max, int(latency_frames), first)
         n_slopes = slopes.shape[-1]
+        if n_modes is not None and (not len(n_modes) or any(int(k) < 1 for k in n_modes)):
+            raise ValueError(f"n_modes = {n_modes!r} must be one or more integers >= 1")
         table = []
         for n in histories:
             cols = np.r_[np.arange(n * n_slopes), n_max * n_slopes]     # the first n frames and the constant
             sub_gram, sub_cross = gram[np.ix_(cols, cols)], cross[cols]
-            for ridge in ridges:
-                w = _solve(sub_gram, sub_cross, ridge)
+            if n_modes is None:
+                candidates = [({"ridge": float(r)}, _solve(sub_gram, sub_cross, r)) for r in ridges]
+            else:
+                basis = _eofs(_centred(sub_gram, sub_cross)[0])
+                candidates = [({"n_modes": int(k)}, _solve_truncated(sub_gram, sub_cross, k, basis))
+                              for k in sorted({int(k) for k in n_modes}) if k <= n * n_slopes]
+            for params, w in candidates:
                 mse = float(np.mean((x_val[:, cols] @ w - y_val) ** 2))
-                table.append({"n_history": n, "ridge": float(ridge), "val_mse": mse})
+                table.append({"n_history": n, **params, "val_mse": mse})
+        if not table:
+            raise ValueError(f"n_modes = {n_modes!r}: none fits in histories {histories} of {n_slopes} slopes")
         best = min(table, key=lambda row: row["val_mse"])
-        model = cls.fit(slopes, best["n_history"], latency_frames, best["ridge"], dtype)
+        model = cls.fit(slopes, best["n_history"], latency_frames, best.get("ridge", 0.0), dtype,
+                        n_modes=best.get("n_modes"))
         model.metadata.update(selection=table, val_fraction=val_fraction, split_seed=seed,
                               val_mse=best["val_mse"])
         return model
