@@ -7,14 +7,20 @@ One module per concept:
 - :mod:`aobook.predictors.streaming`: the frame-by-frame predictors the loop runs,
   :class:`StreamingLSTM` (the fused LSTM step), :class:`IteratedPredictor`, and
   :func:`predict_sequences` for whole sequences.
-- :mod:`aobook.predictors.linear`: :class:`LinearPredictor`, the ridge LMMSE filter, and
-  :func:`reference_predictors`, its wind-known and wind-blind fits.
+- :mod:`aobook.predictors.linear`: :class:`LinearPredictor`, the ridge LMMSE filter (and
+  its EOF variant), and :func:`reference_predictors`, its wind-known and wind-blind fits.
+- :mod:`aobook.predictors.adaptive`: :class:`AdaptivePredictor`, a linear filter learnt
+  on the running sequence itself (forgetting-factor least squares), with no training set.
+- :mod:`aobook.predictors.bank`: :class:`PredictorBank`, wind-known filters combined by
+  their recent errors, and :func:`wind_bank`, which fits one per wind sector.
 - :mod:`aobook.predictors.storage`: :func:`save_predictor` and :func:`load_predictor`,
   weights with JSON metadata, written atomically and checked on load.
 
 Every name below is importable from :mod:`aobook.predictors` itself.
 """
 
+from aobook.predictors.adaptive import AdaptivePredictor
+from aobook.predictors.bank import PredictorBank, wind_bank, wind_sectors
 from aobook.predictors.linear import LinearPredictor, reference_predictors, wind_blind_spec, wind_known_spec
 from aobook.predictors.lstm import (
     FlopRow,
@@ -29,10 +35,12 @@ from aobook.predictors.storage import git_commit, load_predictor, save_predictor
 from aobook.predictors.streaming import IteratedPredictor, StreamingLSTM, predict_sequences
 
 __all__ = [
+    "AdaptivePredictor",
     "FlopRow",
     "IteratedPredictor",
     "LSTMPredictor",
     "LinearPredictor",
+    "PredictorBank",
     "StreamingLSTM",
     "count_parameters",
     "dense_flop",
@@ -45,7 +53,9 @@ __all__ = [
     "reference_predictors",
     "save_predictor",
     "sha256",
+    "wind_bank",
     "wind_blind_spec",
     "wind_known_spec",
+    "wind_sectors",
     "write_json",
 ]

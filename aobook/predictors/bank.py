@@ -1,0 +1,217 @@
+"""A bank of wind-known filters that identifies the wind from its own prediction errors.
+
+The paper asks whether a predictor can work without prior knowledge of the wind; its
+answer is a network. :class:`PredictorBank` is the linear answer, a multiple-model
+estimator: every member is a linear filter fitted on one sector of wind speeds and
+directions (:func:`wind_bank`). At every frame each member predicts, and each member's
+squared error on the frame that has just been measured is exponentially forgotten,
+
+``e_i <- f e_i + (1 - f) mean((s_t - p_i(t))^2)``;
+
+the bank applies the prediction of the member with the smallest recent error
+(``weighting="best"``), or a soft mix ``w_i ~ exp(-(e_i / e_min - 1) / T)``
+(``weighting="soft"``). Each sequence of a batch makes its own choice, and
+:attr:`PredictorBank.weights` shows which sector it believes in.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from aobook.predictors.linear import LinearPredictor
+
+__all__ = ["PredictorBank", "wind_bank", "wind_sectors"]
+
+
+class PredictorBank:
+    """Combine streaming predictors by their recent prediction errors.
+
+    Parameters
+    ----------
+    members : dict of str to predictor
+        Streaming predictors (``reset``, ``step``, ``get_state``, ``set_state``,
+        ``latency_frames``, ``n_slopes``), e.g. :class:`LinearPredictor`, all with the
+        same horizon and slopes.
+    forgetting : float
+        Forgetting factor f of the errors in [0, 1): their memory is about
+        ``1 / (1 - f)`` frames.
+    weighting : {"best", "soft"}
+        Apply the best member's prediction, or the soft mix.
+    temperature : float
+        T of the soft mix (relative error excess at which a member's weight falls by e).
+    metadata : dict, optional
+        How the members were fitted (:func:`wind_bank` records the sectors).
+
+    Attributes
+    ----------
+    weights : numpy.ndarray, shape (batch, n_members)
+        The weight of each member in the last prediction.
+    errors : numpy.ndarray, shape (batch, n_members)
+        The forgotten mean square errors (arcsec^2); NaN until the first is measured.
+    """
+
+    def __init__(self, members, forgetting=0.9, weighting="best", temperature=0.1, metadata=None):
+        if not members:
+            raise ValueError("members is empty: a bank needs at least one predictor")
+        self.names = list(members)
+        self.members = [members[name] for name in self.names]
+        horizons = {p.latency_frames for p in self.members}
+        sizes = {p.n_slopes for p in self.members}
+        if len(horizons) != 1 or len(sizes) != 1:
+            raise ValueError(f"members predict {sorted(horizons)} frames ahead of {sorted(sizes)} slopes; "
+                             f"a bank needs one horizon and one slope count")
+        if not 0.0 <= forgetting < 1.0:
+            raise ValueError(f"forgetting = {forgetting!r} must be in [0, 1)")
+        if weighting not in ("best", "soft"):
+            raise ValueError(f"weighting = {weighting!r}; allowed: 'best', 'soft'")
+        if not temperature > 0.0:
+            raise ValueError(f"temperature = {temperature!r} must be > 0")
+        self.latency_frames, self.n_slopes = horizons.pop(), sizes.pop()
+        self.forgetting, self.weighting, self.temperature = float(forgetting), weighting, float(temperature)
+        self.metadata = dict(metadata or {})
+        self.reset(1)
+
+    def flop_per_frame(self):
+        """FLOP per frame: every member's, plus scoring (3 per slope) and mixing (2 per slope) each."""
+        return int(sum(p.flop_per_frame() for p in self.members) + 5 * self.n_slopes * len(self.members))
+
+    def reset(self, batch_size=1):
+        """Reset every member and forget the errors, for a new batch of sequences."""
+        if int(batch_size) < 1:
+            raise ValueError(f"batch_size = {batch_size!r} must be a positive integer")
+        self.batch_size = int(batch_size)
+        for p in self.members:
+            p.reset(self.batch_size)
+        n = len(self.members)
+        self.errors = np.full((self.batch_size, n), np.nan)
+        self.weights = np.full((self.batch_size, n), 1.0 / n)
+        self._pending = []                # members' predictions of frames not yet measured, oldest first
+
+    def _mix_weights(self):
+        if np.isnan(self.errors).all():
+            return np.full(self.errors.shape, 1.0 / self.errors.shape[1])
+        if self.weighting == "best":
+            out = np.zeros(self.errors.shape)
+            out[np.arange(len(out)), np.argmin(self.errors, axis=1)] = 1.0
+            return out
+        least = np.min(self.errors, axis=1, keepdims=True)
+        logits = -(self.errors / np.maximum(least, np.finfo(float).tiny) - 1.0) / self.temperature
+        w = np.exp(logits - logits.max(axis=1, keepdims=True))
+        return w / w.sum(axis=1, keepdims=True)
+
+    def step(self, slopes):
+        """Score every member on the measured frame t, then predict ``s_{t + latency_frames}`` (arcsec).
+
+        Parameters
+        ----------
+        slopes : numpy.ndarray, shape (batch, n_slopes) or (n_slopes,)
+
+        Returns
+        -------
+        numpy.ndarray, the same shape, float32
+        """
+        slopes = np.asarray(slopes, dtype=np.float32)
+        squeeze = slopes.ndim == 1
+        s = slopes.reshape(1, -1) if squeeze else slopes
+        if s.shape != (self.batch_size, self.n_slopes):
+            raise ValueError(f"slopes have shape {slopes.shape}; expected ({self.batch_size}, {self.n_slopes}) "
+                             f"after reset({self.batch_size})")
+        if len(self._pending) == self.latency_frames:       # the oldest predictions were of this frame
+            predicted = self._pending.pop(0)
+            error = np.mean((predicted - s[:, None, :]) ** 2, axis=-1)
+            f = self.forgetting
+            self.errors = np.where(np.isnan(self.errors), error, f * self.errors + (1.0 - f) * error)
+        predictions = np.stack([p.step(s) for p in self.members], axis=1)       # (batch, members, slopes)
+        self._pending.append(predictions)
+        self.weights = self._mix_weights()
+        out = np.einsum("bk,bks->bs", self.weights, predictions).astype(np.float32)
+        return out[0] if squeeze else out
+
+    def get_state(self):
+        """A copy of the members' states, the errors and the pending predictions."""
+        return ([p.get_state() for p in self.members], self.errors.copy(), self.weights.copy(),
+                [x.copy() for x in self._pending])
+
+    def set_state(self, state):
+        """Restore a state returned by :meth:`get_state` (same batch size)."""
+        members, errors, weights, pending = state
+        for p, member_state in zip(self.members, members):
+            p.set_state(member_state)
+        self.errors, self.weights, self._pending = errors.copy(), weights.copy(), [x.copy() for x in pending]
+
+
+def wind_sectors(n_speeds=2, n_directions=12, speed_range=(10.0, 15.0)):
+    """The bank's grid: equal bins of speed times direction sectors centred on multiples of 360 / n.
+
+    Returns
+    -------
+    list of dict
+        ``speed_range`` (m/s), ``direction_range`` (deg) and their centres ``speed``,
+        ``direction`` for each sector.
+    """
+    if int(n_speeds) < 1 or int(n_directions) < 1:
+        raise ValueError(f"n_speeds = {n_speeds!r} and n_directions = {n_directions!r} must be integers >= 1")
+    lo, hi = speed_range
+    if not 0.0 <= lo <= hi:
+        raise ValueError(f"speed_range = {speed_range!r} must be (low, high) with 0 <= low <= high (m/s)")
+    edges = np.linspace(lo, hi, int(n_speeds) + 1)
+    width = 360.0 / int(n_directions)
+    return [{"speed_range": (float(a), float(b)), "speed": float((a + b) / 2),
+             "direction_range": (float(k * width - width / 2), float(k * width + width / 2)),
+             "direction": float(k * width)}
+            for a, b in zip(edges[:-1], edges[1:]) for k in range(int(n_directions))]
+
+
+def wind_bank(config, n_speeds=2, n_directions=12, n_sequences=200, n_frames=60, n_history=5, ridge=1e-4,
+              latency_frames=1, speed_range=(10.0, 15.0), seed=7100, r0=0.16, L0=25.0, forgetting=0.9,
+              weighting="best", temperature=0.1, cache=True, progress=False):
+    """Fit one linear filter per wind sector and bank them.
+
+    Each member is a :class:`LinearPredictor` fitted by ridge least squares on
+    ``n_sequences`` simulated sequences of ``config``'s WFS with winds drawn uniformly
+    within its sector (:func:`wind_sectors`; seed ``seed + index``), cached like
+    training sets (:func:`aobook.datasets.generate_slopes`).
+
+    Parameters
+    ----------
+    config : aobook.config.SystemConfig
+        The system the bank is fitted for (WFS, noise, magnitude).
+    n_speeds, n_directions : int
+        The grid: 2 x 12 sectors of 2.5 m/s and 30 deg by default.
+    n_sequences, n_frames : int
+        Fitting set of each member.
+    n_history, ridge, latency_frames
+        As for :meth:`LinearPredictor.fit`.
+    speed_range : tuple of float
+        The speeds the grid covers (m/s), the network's training range by default.
+    seed : int
+        Seed of the first member's set.
+    r0, L0 : float
+        Turbulence of the fitting sets (m).
+    forgetting, weighting, temperature
+        As for :class:`PredictorBank`.
+    cache : bool or path
+        Passed to :func:`aobook.datasets.generate_slopes`.
+    progress : bool
+        Show a bar over the members.
+
+    Returns
+    -------
+    PredictorBank
+        ``metadata["sectors"]`` lists each member's sector and fitting set.
+    """
+    from tqdm import tqdm
+
+    from aobook.datasets import TrainingSetSpec, generate_slopes
+
+    sectors = wind_sectors(n_speeds, n_directions, speed_range)
+    members = {}
+    for index, sector in enumerate(tqdm(sectors, desc="wind bank", unit="filter", disable=not progress)):
+        spec = TrainingSetSpec(n_sequences=n_sequences, n_frames=n_frames, wind_speed_range=sector["speed_range"],
+                               wind_direction_range=sector["direction_range"], r0=r0, L0=L0, seed=seed + index)
+        slopes = np.asarray(generate_slopes(config, spec, cache=cache, progress=False))
+        name = f"{sector['speed']:g} m/s, {sector['direction']:g} deg"
+        members[name] = LinearPredictor.fit(slopes, n_history, latency_frames, ridge)
+        sector["fitting_set"] = dict(spec.__dict__)
+    return PredictorBank(members, forgetting=forgetting, weighting=weighting, temperature=temperature,
+                         metadata={"sectors": sectors, "n_history": n_history, "ridge": ridge})
