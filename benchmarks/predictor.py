@@ -9,9 +9,11 @@ Prints ratios, asserts nothing. Run from the repository root::
 Streaming: microseconds per frame at batch 1 on the CPU for the fused
 :class:`aobook.predictors.StreamingLSTM` (its matrix products through torch or NumPy,
 and its torch backend), for ``torch.lstm_cell`` and for ``torch.nn.LSTM`` called once
-per frame with its state carried over, and for the linear (LMMSE) predictor
-:class:`aobook.predictors.LinearPredictor` at the history lengths its validation split
-usually picks, all in the same run, against the 6.67 ms frame period at 150 Hz.
+per frame with its state carried over, and for the predictors that are not networks, all in the same run: the linear (LMMSE or
+EOF) filter :class:`aobook.predictors.LinearPredictor` at the history lengths its
+validation split usually picks, the :class:`aobook.predictors.AdaptivePredictor` that
+learns on the sequence (its solve amortised), and a 24-filter
+:class:`aobook.predictors.PredictorBank`; against the 6.67 ms frame period at 150 Hz.
 
 Training: samples per second (best and median of chunks of batches) of forward,
 backward and Adam step on random data of the paper's shape (29 frames of 72 slopes), at
@@ -34,7 +36,14 @@ import time
 import numpy as np
 import torch
 
-from aobook.predictors import LinearPredictor, LSTMPredictor, StreamingLSTM, flop_table
+from aobook.predictors import (
+    AdaptivePredictor,
+    LinearPredictor,
+    LSTMPredictor,
+    PredictorBank,
+    StreamingLSTM,
+    flop_table,
+)
 from aobook.training import TrainingRegime
 
 FRAME_PERIOD_US = 1e6 / 150.0
@@ -91,13 +100,20 @@ def streaming(model, n_frames):
             return model.fc(out)
         results["nn.LSTM modules, one call per frame"] = per_call_us(nn_lstm_step, max(250, n_frames // 4))
     flop = {}
-    for n_history in (3, 8):
-        linear = LinearPredictor(0.01 * rng.standard_normal((n_history * model.n_slopes + 1, model.n_slopes)),
-                                 n_history)
-        linear.reset(1)
-        label = f"LinearPredictor, {n_history} frames of history"
-        results[label] = per_call_us(lambda: linear.step(x), n_frames)
-        flop[label] = linear.flop_per_frame()
+
+    def random_filter(n_history):
+        return LinearPredictor(0.01 * rng.standard_normal((n_history * model.n_slopes + 1, model.n_slopes)),
+                               n_history)
+    others = {f"LinearPredictor (ridge, EOF), {n} frames": random_filter(n) for n in (3, 8)}
+    for n_history in (1, 2):
+        others[f"AdaptivePredictor, {n_history} frame(s), solve per 5"] = AdaptivePredictor(
+            model.n_slopes, n_history=n_history)
+    others["PredictorBank, 24 filters of 5 frames"] = PredictorBank({k: random_filter(5) for k in range(24)})
+    for label, predictor in others.items():
+        predictor.reset(1)
+        # the adaptive filter's cost changes as it learns: time it from a warm state
+        results[label] = per_call_us(lambda p=predictor: p.step(x), n_frames)
+        flop[label] = predictor.flop_per_frame()
     return results, flop
 
 
@@ -169,10 +185,10 @@ def main(argv=None):
     results, linear_flop = streaming(model, args.frames)
     fused = min(results["StreamingLSTM numpy (default)"], results["StreamingLSTM numpy, torch.mm products"])
     module = results["nn.LSTM modules, one call per frame"]
-    print(f"{'implementation':<42}{'FLOP/frame':>11}{'us/frame':>10}{'of frame':>10}{'GFLOP/s':>9}{'vs nn.LSTM':>12}")
+    print(f"{'implementation':<46}{'FLOP/frame':>11}{'us/frame':>10}{'of frame':>10}{'GFLOP/s':>9}{'vs nn.LSTM':>12}")
     for label, us in results.items():
         flop = linear_flop.get(label, flop_frame)
-        print(f"{label:<42}{flop:>11,}{us:>10.1f}{us / FRAME_PERIOD_US:>10.2%}{flop / us / 1e3:>9.1f}"
+        print(f"{label:<46}{flop:>11,}{us:>10.1f}{us / FRAME_PERIOD_US:>10.2%}{flop / us / 1e3:>9.1f}"
               f"{module / us:>11.1f}x")
     print(f"fastest fused step: {fused:.1f} us per frame = {FRAME_PERIOD_US / fused:,.0f} x faster than the frame "
           f"period; nn.LSTM per call {module:.1f} us = {module / fused:.1f} x the fused step")

@@ -31,6 +31,12 @@ def test_the_bank_picks_the_member_that_predicts_its_sequence():
     mean = 0.5 * (np.roll(slopes[:, 0], 1, axis=1) + np.roll(slopes[:, 0], -1, axis=1))
     np.testing.assert_allclose(pred[:, 1], mean, atol=1e-6)
     assert bank.flop_per_frame() == 2 * (2 * 9 * 8) + 5 * 8 * 2
+    # linear members of one history run as one matrix product; any other member runs on its own
+    looped = PredictorBank({"left": shift_filter(-1), "right": shift_filter(1),
+                            "slow": LinearPredictor(np.vstack([np.eye(8), np.zeros((8, 8)), np.zeros((1, 8))]), 2)},
+                           forgetting=0.5)
+    assert bank._fused is not None and looped._fused is None
+    np.testing.assert_allclose(predict_sequences(looped, slopes)[:, 3:], slopes[:, 3:], atol=1e-5)
 
 
 def test_soft_weights_sum_to_one_and_favour_the_smaller_error():

@@ -55,7 +55,7 @@ class AdaptivePredictor:
         Sequences in the current batch (set by :meth:`reset`).
     """
 
-    def __init__(self, n_slopes=72, n_history=3, latency_frames=1, forgetting=0.98, ridge=10.0,
+    def __init__(self, n_slopes=72, n_history=2, latency_frames=1, forgetting=0.998, ridge=1000.0,
                  ridge_scale=2.5e-3, prior=None, refit_every=5):
         self.n_slopes, self.n_history, self.latency_frames = int(n_slopes), int(n_history), int(latency_frames)
         for name, value in (("n_slopes", self.n_slopes), ("n_history", self.n_history),

@@ -69,6 +69,13 @@ class PredictorBank:
         self.latency_frames, self.n_slopes = horizons.pop(), sizes.pop()
         self.forgetting, self.weighting, self.temperature = float(forgetting), weighting, float(temperature)
         self.metadata = dict(metadata or {})
+        # linear members that read the same history are one matrix product: one shared
+        # history buffer and every member's weights side by side, (d, n_members * n_slopes)
+        self._fused = None
+        if all(isinstance(p, LinearPredictor) for p in self.members) and \
+                len({p.n_history for p in self.members}) == 1:
+            self._fused = np.concatenate([p.weights for p in self.members], axis=1).astype(np.float32)
+            self._n_history = self.members[0].n_history
         self.reset(1)
 
     def flop_per_frame(self):
@@ -80,8 +87,12 @@ class PredictorBank:
         if int(batch_size) < 1:
             raise ValueError(f"batch_size = {batch_size!r} must be a positive integer")
         self.batch_size = int(batch_size)
-        for p in self.members:
-            p.reset(self.batch_size)
+        if self._fused is None:
+            for p in self.members:
+                p.reset(self.batch_size)
+        else:
+            self._history = np.zeros((self.batch_size, self._fused.shape[0]), np.float32)
+            self._history[:, -1] = 1.0
         n = len(self.members)
         self.errors = np.full((self.batch_size, n), np.nan)
         self.weights = np.full((self.batch_size, n), 1.0 / n)
@@ -121,22 +132,33 @@ class PredictorBank:
             error = np.mean((predicted - s[:, None, :]) ** 2, axis=-1)
             f = self.forgetting
             self.errors = np.where(np.isnan(self.errors), error, f * self.errors + (1.0 - f) * error)
-        predictions = np.stack([p.step(s) for p in self.members], axis=1)       # (batch, members, slopes)
+        predictions = self._predict_members(s)                                # (batch, members, slopes)
         self._pending.append(predictions)
         self.weights = self._mix_weights()
         out = np.einsum("bk,bks->bs", self.weights, predictions).astype(np.float32)
         return out[0] if squeeze else out
 
+    def _predict_members(self, s):
+        if self._fused is None:
+            return np.stack([p.step(s) for p in self.members], axis=1)
+        m = self.n_slopes
+        self._history[:, m:self._n_history * m] = self._history[:, :(self._n_history - 1) * m].copy()
+        self._history[:, :m] = s
+        return (self._history @ self._fused).reshape(self.batch_size, len(self.members), m)
+
     def get_state(self):
         """A copy of the members' states, the errors and the pending predictions."""
-        return ([p.get_state() for p in self.members], self.errors.copy(), self.weights.copy(),
-                [x.copy() for x in self._pending])
+        members = self._history.copy() if self._fused is not None else [p.get_state() for p in self.members]
+        return members, self.errors.copy(), self.weights.copy(), [x.copy() for x in self._pending]
 
     def set_state(self, state):
         """Restore a state returned by :meth:`get_state` (same batch size)."""
         members, errors, weights, pending = state
-        for p, member_state in zip(self.members, members):
-            p.set_state(member_state)
+        if self._fused is not None:
+            self._history = members.copy()
+        else:
+            for p, member_state in zip(self.members, members):
+                p.set_state(member_state)
         self.errors, self.weights, self._pending = errors.copy(), weights.copy(), [x.copy() for x in pending]
 
 
