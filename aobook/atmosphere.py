@@ -669,12 +669,13 @@ def phase_frames(profile, config, n_sequences, n_frames, seed=None, wind_speed=N
                          np.cumsum(step * np.cos(theta), axis=1)[:, :-1]], axis=1)
     dy = np.concatenate([np.zeros((n_sequences, 1, n_layers)),
                          np.cumsum(step * np.sin(theta), axis=1)[:, :-1]], axis=1)
-    extent = max(np.ptp(dx, axis=1).max(), np.ptp(dy, axis=1).max())
-    n_screen = scipy.fft.next_fast_len(int(max(2 * n_pupil, n_pupil + 4 + math.ceil(extent))))
-    n_screen = min(n_screen, max_screen_size)
+    # each layer's screen is as large as its own travel needs (slow layers get small ones)
+    extent = np.maximum(np.ptp(dx, axis=1).max(axis=0), np.ptp(dy, axis=1).max(axis=0))   # (n_layers,)
     out = np.empty((n_sequences, n_frames, n_pupil, n_pupil), np.float32)
     seq_index = np.repeat(np.arange(n_sequences), n_frames)
     for layer, layer_r0 in enumerate(profile.layer_r0()):
+        n_screen = scipy.fft.next_fast_len(int(max(2 * n_pupil, n_pupil + 4 + math.ceil(extent[layer]))))
+        n_screen = min(n_screen, max_screen_size)
         screens = PeriodicScreens(n_sequences, n_screen, pixel_scale, layer_r0, profile.L0, rng)
         start = rng.uniform(0, n_screen, size=(n_sequences, 2))
         # the pupil sees the screen at x - displacement: the layer moves along +direction
