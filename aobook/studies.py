@@ -133,6 +133,9 @@ class Study:
     slope_errors : bool
         Also score every loop's RMS slope error (mas) against the measured and the
         ideal-WFS slopes (:func:`aobook.evaluation.score_predictors`).
+    linear : tuple of str
+        The predictors that are not networks, fitted for each scenario by
+        :func:`scenario_references`; names from :data:`LINEAR_PREDICTORS`.
     """
 
     name: str
@@ -149,6 +152,13 @@ class Study:
     seed: int = 2026
     n_fit: int = 600
     slope_errors: bool = False
+    linear: tuple = ("wind-known linear", "wind-blind linear")
+
+    def __post_init__(self):
+        unknown = [name for name in self.linear if name not in LINEAR_PREDICTORS]
+        if unknown:
+            raise ValueError(f"linear = {self.linear!r}: {unknown[0]!r} unknown; allowed: "
+                             + ", ".join(repr(n) for n in LINEAR_PREDICTORS))
 
     def config(self, scenario):
         """The :class:`~aobook.config.SystemConfig` a scenario is tested with."""
@@ -163,6 +173,16 @@ class Study:
         """Weights file of each network predictor (``data/weights/NAME.pt``)."""
         return {name: DATA / "weights" / f"{name.split(' x')[0]}.pt" for name in self.predictors}
 
+
+#: The predictors that are not networks, as a study lists them in ``Study.linear``:
+#: what each one knows and what it is fitted on (:func:`scenario_references`).
+LINEAR_PREDICTORS = {
+    "wind-known linear": "ridge LMMSE filter fitted on the scenario's own atmosphere and wind schedule",
+    "wind-blind linear": "ridge LMMSE filter fitted on the network's random-wind recipe",
+    "wind-blind EOF": "EOF filter (truncated SVD) fitted on the network's random-wind recipe",
+    "adaptive": "forgetting-factor least squares learnt on each test sequence, from the wind-blind filter",
+    "wind bank": "24 wind-sector filters (2 speeds x 12 directions) chosen by their recent errors",
+}
 
 #: The paper's speed and direction schedules (section 4.3): one value held to frame 20,
 #: then one per 10 frames, drawn once within 10-15 m/s and 0-45 deg.
@@ -203,18 +223,24 @@ STUDIES = {
 
 
 def scenario_references(config, study, scenario, latency_frames=1, progress=False):
-    """The two linear predictors of a scenario, fitted on unseen sequences of their own.
+    """The predictors of ``study.linear`` for one scenario, fitted on unseen sequences of their own.
 
     - ``"wind-known linear"``: fitted on ``study.n_fit`` sequences of the scenario's own
       atmosphere and wind schedule (another seed): what knowing the atmosphere buys;
     - ``"wind-blind linear"``: fitted on the random-wind single-layer recipe the network
       is trained on (r0 = 0.16 m), with time-reversed copies, at the study's magnitude
-      (:func:`aobook.predictors.wind_blind_spec`).
+      (:func:`aobook.predictors.wind_blind_spec`);
+    - ``"wind-blind EOF"``: the EOF filter (leading 50-400 modes of up to 8 frames,
+      chosen on a validation split) on the same sequences;
+    - ``"adaptive"``: an :class:`~aobook.predictors.AdaptivePredictor` of 2 frames that
+      starts from the wind-blind fit of 2 frames and learns on each test sequence;
+    - ``"wind bank"``: :func:`aobook.predictors.wind_bank` on the network's training
+      range, ``study.n_fit // 3`` sequences of 60 frames per sector (200 for 600).
 
     Parameters
     ----------
     config : aobook.config.SystemConfig
-        The study's system.
+        The scenario's system.
     study : Study
     scenario : Scenario
     latency_frames : int
@@ -224,22 +250,48 @@ def scenario_references(config, study, scenario, latency_frames=1, progress=Fals
 
     Returns
     -------
-    dict of str to LinearPredictor
+    dict of str to predictor
+        Each fitted one with its fitting set in ``metadata["fitting_set"]``.
     """
     from aobook.datasets import generate_slopes
-    from aobook.predictors import wind_blind_spec
+    from aobook.predictors import AdaptivePredictor, wind_bank, wind_blind_spec
 
-    speed, direction = scenario.winds(study.n_fit, study.n_frames)
-    fit = simulate(config, scenario.layer_profile(study.r0), study.n_fit, study.n_frames, seed=study.seed + 7001,
-                   latencies=(), progress=progress, wind_speed=speed, wind_direction=direction)
-    known = LinearPredictor.select(fit.slopes, latency_frames=latency_frames)
-    known.metadata["fitting_set"] = {"scenario": dataclasses.asdict(scenario), "n_sequences": study.n_fit,
-                                     "n_frames": study.n_frames, "seed": study.seed + 7001}
-    spec = wind_blind_spec(n_sequences=study.n_fit)
-    slopes = np.asarray(generate_slopes(config, spec, progress=progress))
-    blind = LinearPredictor.select(np.concatenate([slopes, slopes[:, ::-1]]), latency_frames=latency_frames)
-    blind.metadata["fitting_set"] = {**dataclasses.asdict(spec), "time_reversed_copies": True}
-    return {"wind-known linear": known, "wind-blind linear": blind}
+    out = {}
+    if "wind-known linear" in study.linear:
+        speed, direction = scenario.winds(study.n_fit, study.n_frames)
+        fit = simulate(config, scenario.layer_profile(study.r0), study.n_fit, study.n_frames,
+                       seed=study.seed + 7001, latencies=(), progress=progress, wind_speed=speed,
+                       wind_direction=direction)
+        known = LinearPredictor.select(fit.slopes, latency_frames=latency_frames)
+        known.metadata["fitting_set"] = {"scenario": dataclasses.asdict(scenario), "n_sequences": study.n_fit,
+                                         "n_frames": study.n_frames, "seed": study.seed + 7001}
+        out["wind-known linear"] = known
+    blind_names = {"wind-blind linear", "wind-blind EOF", "adaptive"} & set(study.linear)
+    if blind_names:
+        spec = wind_blind_spec(n_sequences=study.n_fit)
+        slopes = np.asarray(generate_slopes(config, spec, progress=progress))
+        slopes = np.concatenate([slopes, slopes[:, ::-1]])
+        fitting_set = {**dataclasses.asdict(spec), "time_reversed_copies": True}
+        fits = {}
+        if "wind-blind linear" in study.linear:
+            fits["wind-blind linear"] = LinearPredictor.select(slopes, latency_frames=latency_frames)
+        if "wind-blind EOF" in study.linear:
+            fits["wind-blind EOF"] = LinearPredictor.select(slopes, latency_frames=latency_frames,
+                                                            n_modes=(50, 100, 200, 400))
+        if "adaptive" in study.linear:
+            prior = LinearPredictor.fit(slopes, n_history=2, latency_frames=latency_frames)
+            fits["adaptive"] = AdaptivePredictor(prior.n_slopes, n_history=2, latency_frames=latency_frames,
+                                                 prior=prior.weights, metadata={"prior": dict(prior.metadata)})
+        for name, predictor in fits.items():
+            predictor.metadata["fitting_set"] = fitting_set
+        out.update(fits)
+    if "wind bank" in study.linear:
+        per_sector = max(2, study.n_fit // 3)
+        out["wind bank"] = wind_bank(config, n_sequences=per_sector, latency_frames=latency_frames,
+                                     progress=progress)
+        out["wind bank"].metadata["fitting_set"] = {"sectors": len(out["wind bank"].members),
+                                                    "n_sequences_per_sector": per_sector, "n_frames": 60}
+    return {name: out[name] for name in study.linear}
 
 
 def _network_predictors(study):

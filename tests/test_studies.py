@@ -90,3 +90,19 @@ def test_missing_weights_and_bad_protocols_are_refused(tmp_path):
         studies.reproduce(dataclasses.replace(studies.STUDIES["varying-wind"], start_frame=100),
                           save=tmp_path / "x.json", progress=False)
     assert not (tmp_path / "x.json").exists()
+
+
+def test_every_linear_predictor_of_a_study_is_fitted_and_scored(tmp_path, monkeypatch):
+    monkeypatch.setenv("AOBOOK_CACHE", str(tmp_path / "cache"))
+    study = dataclasses.replace(studies.STUDIES["training-regime"], n_sequences=3, n_frames=30, n_fit=16,
+                                linear=tuple(studies.LINEAR_PREDICTORS))
+    refs = studies.scenario_references(SystemConfig(magnitude=10.0), study, study.scenarios[0])
+    assert list(refs) == list(studies.LINEAR_PREDICTORS)
+    assert refs["wind-blind EOF"].metadata["n_modes"] in (50, 100, 200, 400)
+    assert refs["adaptive"].metadata["prior"]["n_history"] == 2 and len(refs["wind bank"].members) == 24
+    record = studies.reproduce(study, save=tmp_path / "all.json", progress=False)
+    loops = record["scenarios"]["15 m/s, 0 deg"]["loops"]
+    assert set(loops) == {"zero-delay", "delayed", "mag10", *studies.LINEAR_PREDICTORS}
+    json.dumps(record)
+    with pytest.raises(ValueError, match="'oracle' unknown"):
+        dataclasses.replace(study, linear=("oracle",))

@@ -48,6 +48,8 @@ class AdaptivePredictor:
         Weights to start from and to shrink towards; persistence when None.
     refit_every : int
         Frames between solves (the statistics are updated every frame).
+    metadata : dict, optional
+        Where the prior came from; the parameters above are added.
 
     Attributes
     ----------
@@ -56,7 +58,7 @@ class AdaptivePredictor:
     """
 
     def __init__(self, n_slopes=72, n_history=2, latency_frames=1, forgetting=0.998, ridge=1000.0,
-                 ridge_scale=2.5e-3, prior=None, refit_every=5):
+                 ridge_scale=2.5e-3, prior=None, refit_every=5, metadata=None):
         self.n_slopes, self.n_history, self.latency_frames = int(n_slopes), int(n_history), int(latency_frames)
         for name, value in (("n_slopes", self.n_slopes), ("n_history", self.n_history),
                             ("latency_frames", self.latency_frames), ("refit_every", int(refit_every))):
@@ -78,6 +80,8 @@ class AdaptivePredictor:
             raise ValueError(f"prior has shape {prior.shape}; expected ({d}, {self.n_slopes}) for "
                              f"n_history = {self.n_history}")
         self.prior = prior
+        self.metadata = {**dict(metadata or {}), "n_history": self.n_history, "forgetting": self.forgetting,
+                         "ridge": self.ridge, "ridge_scale": self.ridge_scale, "refit_every": self.refit_every}
         self.reset(1)
 
     @property
