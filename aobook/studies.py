@@ -35,7 +35,8 @@ from aobook.loop import OpenLoopAO, simulate
 from aobook.predictors import IteratedPredictor, LinearPredictor, StreamingLSTM, load_predictor
 from aobook.predictors.storage import git_commit, sha256, write_json
 
-__all__ = ["STUDIES", "Scenario", "Study", "load_results", "reproduce", "scenario_references"]
+__all__ = ["LINEAR_PREDICTORS", "STUDIES", "Scenario", "Study", "load_results", "reproduce",
+           "scenario_references"]
 
 #: Folder of the shipped weights and results (the repository's ``data/``).
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -266,8 +267,7 @@ def scenario_references(config, study, scenario, latency_frames=1, progress=Fals
         known.metadata["fitting_set"] = {"scenario": dataclasses.asdict(scenario), "n_sequences": study.n_fit,
                                          "n_frames": study.n_frames, "seed": study.seed + 7001}
         out["wind-known linear"] = known
-    blind_names = {"wind-blind linear", "wind-blind EOF", "adaptive"} & set(study.linear)
-    if blind_names:
+    if {"wind-blind linear", "wind-blind EOF", "adaptive"} & set(study.linear):     # the random-wind set
         spec = wind_blind_spec(n_sequences=study.n_fit)
         slopes = np.asarray(generate_slopes(config, spec, progress=progress))
         slopes = np.concatenate([slopes, slopes[:, ::-1]])
