@@ -53,6 +53,7 @@ project:
     - file: book/training-data.md
     - file: book/lstm.md
     - file: book/training-regime.md
+    - file: book/guide-star-snr.md
     - file: book/varying-wind.md
     - file: book/multi-layer.md
     - file: book/two-frame-latency.md
