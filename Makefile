@@ -2,8 +2,8 @@
 #
 #   make book    set up .venv, execute every chapter, build the HTML book, print its path
 #   make test    set up .venv, then unit tests, chapters under nbval (AOBOOK_QUICK=1),
-#                the Jupyter Book 2 acceptance build, the offline Sphinx book (-W) and
-#                a headless-Chromium check of the built pages
+#                the Jupyter Book 2 acceptance build and the offline Sphinx book (-W)
+#                side by side, and a headless-Chromium check of the built pages
 #   make lab     open the chapters as notebooks in JupyterLab (jupytext)
 #   make venv    create or update .venv from environment.txt (cheap when up to date)
 #   make clean   remove build outputs (not .venv)
@@ -105,8 +105,9 @@ test: venv
 	@$(TIMED) "unit tests" $(BIN)/python -m pytest tests -q --durations=10 \
 	  --ignore=tests/test_browser.py --ignore=tests/test_reproducible.py
 	@$(TIMED) "chapters (nbval)" tests/run_chapters.sh
-	@$(TIMED) "Jupyter Book 2 (myst --execute --strict)" tests/run_myst.sh $(MYST_OUT)
-	@$(TIMED) "Sphinx HTML book (-W)" $(MAKE) --no-print-directory test-sphinx
+	@$(TIMED) "Jupyter Book 2 (myst --execute --strict) and Sphinx HTML book (-W), concurrently" \
+	  tools/concurrent.sh "Jupyter Book 2" "tests/run_myst.sh $(MYST_OUT)" \
+	  "Sphinx HTML book" "$(MAKE) --no-print-directory test-sphinx"
 	@$(TIMED) "browser (headless Chromium)" env AOBOOK_HTML_DIR=$(CURDIR)/$(SPHINX_HTML) \
 	  $(BIN)/python -m pytest tests/test_browser.py -v -rs
 	@$(TIMED) "same figures in both builds" env AOBOOK_HTML_DIR=$(CURDIR)/$(SPHINX_HTML) \
