@@ -4,18 +4,11 @@ import numpy as np
 import pytest
 
 from aobook.predictors import AdaptivePredictor, IteratedPredictor, predict_sequences
-
-
-def drifting(n=4, n_time=60, n_slopes=8, noise=0.0, seed=0):
-    """A pattern shifted by one slope per frame (a frozen flow on a ring), plus white noise."""
-    rng = np.random.default_rng(seed)
-    base = rng.standard_normal((n, n_slopes))
-    frames = np.stack([np.roll(base, t, axis=1) for t in range(n_time)], axis=1)
-    return frames + noise * rng.standard_normal(frames.shape)
+from test_linear import drifting
 
 
 def test_weights_are_the_forgotten_ridge_regression_of_the_frames_seen():
-    slopes = drifting(n=2, n_time=25, noise=0.2, seed=1)
+    slopes = drifting(n=2, n_time=25, n_slopes=8, noise=0.2, seed=1)
     lam, mu, scale = 0.9, 3.0, 0.5
     model = AdaptivePredictor(n_slopes=8, n_history=2, forgetting=lam, ridge=mu, ridge_scale=scale, refit_every=1)
     model.reset(2)
@@ -38,7 +31,7 @@ def test_weights_are_the_forgotten_ridge_regression_of_the_frames_seen():
 
 
 def test_it_learns_the_flow_of_its_own_sequence():
-    slopes = drifting(n=6, n_time=80, seed=2)
+    slopes = drifting(n=6, n_time=80, n_slopes=8, seed=2)
     model = AdaptivePredictor(n_slopes=8, n_history=1, forgetting=0.99, ridge=0.01, ridge_scale=1.0)
     pred = predict_sequences(model, slopes, dtype="float64")
     persistence = np.mean((slopes[:, 60:] - slopes[:, 59:-1]) ** 2)
@@ -49,7 +42,7 @@ def test_it_learns_the_flow_of_its_own_sequence():
 
 
 def test_causal_state_round_trip_and_two_frame_horizon():
-    slopes = drifting(n=3, n_time=40, noise=0.1, seed=3)
+    slopes = drifting(n=3, n_time=40, n_slopes=8, noise=0.1, seed=3)
     model = AdaptivePredictor(n_slopes=8, n_history=2, latency_frames=2)
     pred = predict_sequences(model, slopes)
     assert np.all(np.isnan(pred[:, :2])) and np.all(np.isfinite(pred[:, 2:]))

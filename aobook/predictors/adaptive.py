@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from aobook.predictors.linear import frame_batch
+
 __all__ = ["AdaptivePredictor"]
 
 
@@ -132,12 +134,7 @@ class AdaptivePredictor:
         -------
         numpy.ndarray, the same shape, float32
         """
-        slopes = np.asarray(slopes, dtype=np.float64)
-        squeeze = slopes.ndim == 1
-        y = slopes.reshape(1, -1) if squeeze else slopes
-        if y.shape != (self.batch_size, self.n_slopes):
-            raise ValueError(f"slopes have shape {slopes.shape}; expected ({self.batch_size}, {self.n_slopes}) "
-                             f"after reset({self.batch_size})")
+        y, squeeze = frame_batch(slopes, self.batch_size, self.n_slopes, np.float64)
         if len(self._past) == self.latency_frames:     # the history L frames back now has its target
             x = self._past.pop(0)
             lam = self.forgetting

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from aobook.predictors.linear import LinearPredictor
+from aobook.predictors.linear import LinearPredictor, frame_batch
 
 __all__ = ["PredictorBank", "wind_bank", "wind_sectors"]
 
@@ -121,12 +121,7 @@ class PredictorBank:
         -------
         numpy.ndarray, the same shape, float32
         """
-        slopes = np.asarray(slopes, dtype=np.float32)
-        squeeze = slopes.ndim == 1
-        s = slopes.reshape(1, -1) if squeeze else slopes
-        if s.shape != (self.batch_size, self.n_slopes):
-            raise ValueError(f"slopes have shape {slopes.shape}; expected ({self.batch_size}, {self.n_slopes}) "
-                             f"after reset({self.batch_size})")
+        s, squeeze = frame_batch(slopes, self.batch_size, self.n_slopes, np.float32)
         if len(self._pending) == self.latency_frames:       # the oldest predictions were of this frame
             predicted = self._pending.pop(0)
             error = np.mean((predicted - s[:, None, :]) ** 2, axis=-1)

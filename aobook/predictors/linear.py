@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["LinearPredictor", "reference_predictors", "wind_blind_spec", "wind_known_spec"]
+__all__ = ["LinearPredictor", "frame_batch", "reference_predictors", "wind_blind_spec", "wind_known_spec"]
 
 #: Sequences per block when accumulating the normal equations (bounded memory).
 _BLOCK = 256
@@ -116,6 +116,23 @@ def _eofs(gram_c):
     order = np.argsort(values)[::-1]
     values = np.maximum(values[order], values.max() * 1e-12)
     return values, vectors[:, order]
+
+
+def frame_batch(slopes, batch_size, n_slopes, dtype=None):
+    """One frame for a streaming ``step``: as (batch, n_slopes), and whether it came as (n_slopes,).
+
+    Raises
+    ------
+    ValueError
+        If the frame does not match the batch set by ``reset(batch_size)``.
+    """
+    slopes = np.asarray(slopes, dtype=dtype)
+    squeeze = slopes.ndim == 1
+    frame = slopes.reshape(1, -1) if squeeze else slopes
+    if frame.shape != (batch_size, n_slopes):
+        raise ValueError(f"slopes have shape {slopes.shape}; expected ({batch_size}, {n_slopes}) "
+                         f"after reset({batch_size})")
+    return frame, squeeze
 
 
 class LinearPredictor:
@@ -312,12 +329,7 @@ class LinearPredictor:
         -------
         numpy.ndarray, the same shape, a fresh array
         """
-        slopes = np.asarray(slopes)
-        squeeze = slopes.ndim == 1
-        x = slopes.reshape(1, -1) if squeeze else slopes
-        if x.shape != (self.batch_size, self.n_slopes):
-            raise ValueError(f"slopes have shape {slopes.shape}; expected ({self.batch_size}, {self.n_slopes}) "
-                             f"after reset({self.batch_size})")
+        x, squeeze = frame_batch(slopes, self.batch_size, self.n_slopes)
         m = self.n_slopes
         self._x[:, m:self.n_history * m] = self._x[:, :(self.n_history - 1) * m].copy()
         self._x[:, :m] = x
