@@ -1,0 +1,203 @@
+"""Soapy 0.15.0's own AO loop against aobook's on the same system, at two calibrations.
+
+Run with the main venv's python from the repository root::
+
+    python benchmarks/soapy_loop.py
+
+It writes ``data/results/soapy-loop.json`` (atomically, after every part, so an
+interrupted run resumes) and prints a table. The scenario is the guide-star study's
+(``aobook.studies.STUDIES["guide-star-snr"]``): one frozen-flow layer, r0 = 0.16 m,
+L0 = 25 m, 15 m/s, 100-frame sequences scored from frame 30, at magnitudes 6 and 10.
+
+* Soapy: ``benchmarks/soapy_loop_worker.py`` in ``benchmarks/.venv-soapy`` runs Soapy's
+  atmosphere, Shack-Hartmann WFS, interaction matrix, MVM reconstructor and science line
+  of sight, with aobook's DM influence functions, at latency 0, 1 and 2 frames, with
+  the interaction matrix poked at Soapy's default (``iMatValue`` = 10 nm, 0.126 rad at
+  500 nm) and at aobook's 20 rad. Its first sequence also checks that the worker's loop
+  equals Soapy's own ``Sim.loopFrame`` (see the worker's docstring).
+* aobook: ``aobook.loop.simulate`` on the same scenario, poked at 20 rad, 1 rad (the
+  ``python -m aobook calibration`` comparison) and Soapy's 0.126 rad.
+
+The two simulators draw different phase screens and noise, so their means differ by
+sampling as well: each is given with its standard error over sequences.
+
+Options: ``--soapy-sequences`` (100), ``--aobook-sequences`` (200), ``--jobs`` (Soapy
+workers at once, 2), ``--save``; see ``--help``. About 8 s per Soapy sequence on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from aobook.dm import DeformableMirror
+from aobook.loop import rad_to_nm, simulate
+from aobook.predictors.storage import git_commit, write_json
+from aobook.studies import DATA, STUDIES
+
+ROOT = Path(__file__).resolve().parent.parent
+SOAPY_PYTHON = ROOT / "benchmarks" / ".venv-soapy" / "bin" / "python"
+SOAPY_WORKER = ROOT / "benchmarks" / "soapy_loop_worker.py"
+SOAPY_SETUP = ("python3 -m venv benchmarks/.venv-soapy && benchmarks/.venv-soapy/bin/pip install "
+               "-r benchmarks/requirements-soapy.txt")
+
+STUDY = "guide-star-snr"
+MAGNITUDES = (6.0, 10.0)
+LATENCIES = (0, 1, 2)
+#: Soapy 0.15.0's default ``DM.iMatValue``: the poke, in nm of the phase screens' units.
+SOAPY_DEFAULT_POKE_NM = 10.0
+#: aobook's default poke and the calibration study's 1 rad, in rad at 500 nm.
+AOBOOK_POKES = (20.0, 1.0, SOAPY_DEFAULT_POKE_NM / rad_to_nm)
+SOAPY_POKES = (SOAPY_DEFAULT_POKE_NM / rad_to_nm, 20.0)
+
+
+def summary(wfe, start_frame):
+    """Mean WFE (nm) after ``start_frame`` and its standard error over sequences."""
+    per_sequence = np.nanmean(np.asarray(wfe, dtype=float)[:, start_frame:], axis=1)
+    return {"mean_nm": float(per_sequence.mean()),
+            "sem_nm": float(per_sequence.std(ddof=1) / np.sqrt(len(per_sequence))),
+            "n_sequences": int(len(per_sequence))}
+
+
+def scenario(magnitude):
+    """The guide-star study's scenario at ``magnitude``: (study, config, profile)."""
+    study = STUDIES[STUDY]
+    scene = next(s for s in study.scenarios if s.magnitude == magnitude)
+    return study, study.config(scene), scene.layer_profile(study.r0)
+
+
+def soapy_command(config, profile, magnitude, poke_nm, n_sequences, n_frames, influence, out, seed):
+    """Worker command line for one magnitude and poke, from aobook's configuration."""
+    if len(profile.fractions) != 1:
+        raise ValueError(f"the Soapy loop takes one layer, got {len(profile.fractions)}")
+    args = {
+        "--out": out, "--influence": influence, "--pokes-nm": poke_nm, "--sequences": n_sequences,
+        "--frames": n_frames, "--check-frames": 40, "--seed": seed,
+        "--n-actuators": config.n_actuators_across ** 2, "--svd-conditioning": config.svd_conditioning,
+        "--pupil-size": config.n_pupil, "--diameter": config.telescope_diameter,
+        "--obscuration": config.central_obscuration, "--n-subaps": config.n_subaps_across,
+        "--det-pixels": config.n_det_pix, "--fov": config.subap_fov, "--fft-oversamp": config.fft_oversampling,
+        "--wavelength": config.wfs_wavelength, "--magnitude": magnitude, "--zero-point": config.zero_point,
+        "--read-noise": config.read_noise, "--threshold": config.threshold, "--r0": profile.r0,
+        "--L0": profile.L0, "--wind-speed": profile.wind_speeds[0], "--frame-rate": config.frame_rate,
+    }
+    return [str(SOAPY_PYTHON), str(SOAPY_WORKER)] + [str(x) for kv in args.items() for x in kv]
+
+
+def run_soapy(cmd, log):
+    """Run one worker; return its JSON record."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1", QT_QPA_PLATFORM="offscreen")
+    out = cmd[cmd.index("--out") + 1]
+    with open(log, "w") as fh:
+        proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=fh, env=env, cwd=ROOT)
+    if proc.returncode:
+        raise RuntimeError(f"Soapy worker failed (rc {proc.returncode}); its log: {log}\n"
+                           f"command: {shlex.join(cmd)}")
+    return json.loads(Path(out).read_text())
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--soapy-sequences", type=int, default=100)
+    p.add_argument("--aobook-sequences", type=int, default=200)
+    p.add_argument("--jobs", type=int, default=2, help="Soapy workers at once")
+    p.add_argument("--save", type=Path, default=DATA / "results" / "soapy-loop.json")
+    args = p.parse_args()
+    for name, low in (("soapy_sequences", 2), ("aobook_sequences", 2), ("jobs", 1)):
+        if getattr(args, name) < low:  # two sequences at least: the standard error needs them
+            raise SystemExit(f"--{name.replace('_', '-')} = {getattr(args, name)} must be >= {low}")
+    if not SOAPY_PYTHON.exists():
+        raise SystemExit(f"Soapy venv missing: {SOAPY_PYTHON.relative_to(ROOT)} does not exist.\n"
+                         f"Create it with (from the repository root):\n    {SOAPY_SETUP}")
+    study = STUDIES[STUDY]
+    definition = {"study": STUDY, "magnitudes": list(MAGNITUDES), "latencies": list(LATENCIES),
+                  "n_frames": study.n_frames, "start_frame": study.start_frame, "seed": study.seed,
+                  "aobook_pokes_rad": list(AOBOOK_POKES), "soapy_pokes_rad": list(SOAPY_POKES),
+                  "soapy_sequences": args.soapy_sequences, "aobook_sequences": args.aobook_sequences}
+    record = {"definition": definition, "runs": {}}
+    if args.save.exists():
+        old = json.loads(args.save.read_text())
+        if old.get("definition") == definition:
+            record = old
+    command = "python benchmarks/soapy_loop.py" + "".join(
+        f" --{k.replace('_', '-')} {v}" for k, v in vars(args).items()
+        if k in ("soapy_sequences", "aobook_sequences") and v != p.get_default(k))
+
+    def store(key, value):
+        record["runs"][key] = value
+        record.update(commit=git_commit(), command=command)
+        write_json(args.save, record)
+
+    work = Path(tempfile.mkdtemp(prefix="soapy-loop-"))
+    influence = work / "influence.npy"  # the DM does not depend on the magnitude
+    np.save(influence, DeformableMirror(scenario(MAGNITUDES[0])[1]).influence)
+    jobs = []
+    for magnitude in MAGNITUDES:
+        _, config, profile = scenario(magnitude)
+        for poke in SOAPY_POKES:
+            key = f"soapy / magnitude {magnitude:g} / poke {poke:.4g}"
+            if key not in record["runs"]:
+                out = work / f"soapy-{magnitude:g}-{poke:.4g}.json"
+                jobs.append((key, soapy_command(config, profile, magnitude, poke * rad_to_nm,
+                                                args.soapy_sequences, study.n_frames, influence, out,
+                                                study.seed), work / f"{out.stem}.log"))
+    print(f"{len(jobs)} Soapy runs of {args.soapy_sequences} sequences; logs in {work}", flush=True)
+
+    def soapy_part(job):
+        key, cmd, log = job
+        t0 = time.perf_counter()
+        result = run_soapy(cmd, log)
+        run = result["runs"][0]
+        return key, {"soapy_version": result["soapy_version"], "poke_nm": run["poke_nm"],
+                     "n_modes": run["n_modes"], "own_loop_check_nm": run["own_loop_check_nm"],
+                     "wall_time_s": round(time.perf_counter() - t0, 1),
+                     "loops": {f"latency {k}": summary(v, study.start_frame) for k, v in run["wfe_nm"].items()}}
+
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        soapy_parts = pool.map(soapy_part, jobs)
+        for magnitude in MAGNITUDES:
+            _, config, profile = scenario(magnitude)
+            for poke in AOBOOK_POKES:
+                key = f"aobook / magnitude {magnitude:g} / poke {poke:.4g}"
+                if key in record["runs"]:
+                    continue
+                t0 = time.perf_counter()
+                result = simulate(config.replace(calibration_poke=float(poke)), profile, args.aobook_sequences,
+                                  study.n_frames, seed=study.seed, latencies=LATENCIES, progress=False)
+                store(key, {"wall_time_s": round(time.perf_counter() - t0, 1),
+                            "loops": {k: summary(v, study.start_frame) for k, v in result.wfe.items()}})
+                print(f"{key}: done", flush=True)
+        for key, value in soapy_parts:
+            store(key, value)
+            print(f"{key}: done, own-loop check {value['own_loop_check_nm']}", flush=True)
+    print_table(record)
+
+
+def print_table(record):
+    """Soapy against aobook at each magnitude, poke and latency, with the ratio."""
+    runs = record["runs"]
+    print(f"\n{'magnitude':>9} {'poke rad':>8} {'latency':>7} {'Soapy nm':>14} {'aobook nm':>14} {'ratio':>6}")
+    for magnitude in MAGNITUDES:
+        for poke in SOAPY_POKES:
+            soapy = runs.get(f"soapy / magnitude {magnitude:g} / poke {poke:.4g}")
+            ours = runs.get(f"aobook / magnitude {magnitude:g} / poke {poke:.4g}")
+            if soapy is None or ours is None:
+                continue
+            for k in LATENCIES:
+                s, a = soapy["loops"][f"latency {k}"], ours["loops"][f"latency {k}"]
+                print(f"{magnitude:>9g} {poke:>8.4g} {k:>7} {s['mean_nm']:>8.1f} +- {s['sem_nm']:<3.1f} "
+                      f"{a['mean_nm']:>8.1f} +- {a['sem_nm']:<3.1f} {s['mean_nm'] / a['mean_nm']:>6.3f}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
