@@ -218,8 +218,10 @@ def _reproduce(args):
             study = dataclasses.replace(study, n_sequences=args.sequences)
         save = args.save if args.save and not args.all else None
         try:
-            record = reproduce(study, save=save, command="python -m aobook reproduce " + " ".join(args.argv),
-                               scenarios=args.scenario)
+            # the whole study's command, without --scenario: a part computes its scenarios exactly as
+            # the whole run does (same seeds), so that command regenerates the file the parts wrote
+            command = "python -m aobook reproduce " + " ".join(_without_option(args.argv, "--scenario"))
+            record = reproduce(study, save=save, command=command, scenarios=args.scenario)
         except ValueError as err:
             if not args.all:
                 raise
@@ -387,6 +389,19 @@ def _build_parser():
     ev.add_argument("--save", default=None, help="write the figures to this JSON file")
     ev.set_defaults(func=_evaluate)
     return parser
+
+
+def _without_option(argv, option):
+    """``argv`` without every ``option VALUE`` and ``option=VALUE``."""
+    out, skip = [], False
+    for token in argv:
+        if skip:
+            skip = False
+        elif token == option:
+            skip = True
+        elif not token.startswith(option + "="):
+            out.append(token)
+    return out
 
 
 def main(argv=None):

@@ -213,7 +213,6 @@ STUDIES = {
               paper={"delayed": 253.9, "mag10": 244.3, "zero-delay": 243.4}),
         Study("guide-star-snr", "4.2", magnitude=6.0, r0=0.16, start_frame=30,
               predictors=("mag10", "mag8", "noise-free"), slope_errors=True, n_sequences=500, n_fit=300,
-              linear=REFERENCE_PREDICTORS,
               scenarios=tuple(Scenario(f"magnitude {m:g}", magnitude=m) for m in _MAGNITUDES)
               + (Scenario("noise-free WFS", noise=False),),
               paper={"mag10 sigma_pred max": 40.0, "mag10 sigma_pred min": 19.9, "sigma_bw mean": 78.3,

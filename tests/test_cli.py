@@ -58,3 +58,10 @@ def test_reproduce_refuses_an_unknown_scenario_by_its_flag():
     assert run.returncode == 2
     assert "--scenario 'magnitude 99' is not a scenario of 'guide-star-snr'" in run.stderr
     assert "'noise-free WFS'" in run.stderr and "Traceback" not in run.stderr
+
+
+def test_a_reproduce_part_records_the_whole_studys_command():
+    from aobook.cli import _without_option
+    argv = ["multi-layer", "--scenario", "1 layer", "--sequences", "50", "--scenario=4 layers"]
+    assert _without_option(argv, "--scenario") == ["multi-layer", "--sequences", "50"]
+    assert _without_option(["multi-layer"], "--scenario") == ["multi-layer"]
