@@ -13,8 +13,9 @@ L0 = 25 m, 15 m/s, 100-frame sequences scored from frame 30, at magnitudes 6 and
   atmosphere, Shack-Hartmann WFS, interaction matrix, MVM reconstructor and science line
   of sight, with aobook's DM influence functions, at latency 0, 1 and 2 frames, with
   the interaction matrix poked at Soapy's default (``iMatValue`` = 10 nm, 0.126 rad at
-  500 nm) and at aobook's 20 rad. Its first sequence also checks that the worker's loop
-  equals Soapy's own ``Sim.loopFrame`` (see the worker's docstring).
+  500 nm) and at aobook's 20 rad. Before its sequences, each run checks over 40 frames
+  that the worker's loop gives the WFEs of Soapy's own ``Sim.loopFrame`` (see the
+  worker's docstring).
 * aobook: ``aobook.loop.simulate`` on the same scenario, poked at 20 rad, 1 rad (the
   ``python -m aobook calibration`` comparison) and Soapy's 0.126 rad.
 
@@ -22,7 +23,8 @@ The two simulators draw different phase screens and noise, so their means differ
 sampling as well: each is given with its standard error over sequences.
 
 Options: ``--soapy-sequences`` (100), ``--aobook-sequences`` (200), ``--jobs`` (Soapy
-workers at once, 2), ``--save``; see ``--help``. About 8 s per Soapy sequence on one core.
+workers at once, 2), ``--save``; see ``--help``. About 5 s per Soapy sequence on an idle
+core, 8-10 s on a shared one.
 """
 
 from __future__ import annotations
