@@ -22,8 +22,8 @@ data-efficiency
     of the shipped network's training set, and score them, the shipped network and
     persistence by prediction MSE on the same unseen sequences.
 calibration
-    Rerun the headline scenarios of the studies with a 1 rad calibration poke, as the
-    paper's simulator calibrates, beside aobook's 20 rad.
+    Rerun the headline scenarios of the studies with a 1 rad calibration poke, a small
+    poke like the paper's simulator's (Soapy's 10 nm), beside aobook's 20 rad.
 compare-regimes
     Train the paper's network with the paper's regime and with cheaper variants (batch
     512, loss on every step, 12 epochs) on a small training set, and compare their

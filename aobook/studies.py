@@ -18,7 +18,7 @@ chapter the file only when it matches the study's definition and the weights on 
 
 :func:`paper_comparison` sets each of the paper's values of a study beside ours, and
 :func:`calibration_comparison` reruns the headline scenarios with the interaction matrix
-poked at 1 rad, as the paper's simulator calibrates (``python -m aobook calibration``).
+poked at 1 rad, a small poke like the paper's simulator's (``python -m aobook calibration``).
 """
 
 from __future__ import annotations
@@ -575,8 +575,9 @@ CALIBRATION_SCENARIOS = (("training-regime", "15 m/s, 0 deg"), ("guide-star-snr"
 def calibration_comparison(save, pokes=(20.0, 1.0), n_sequences=200, command="", progress=True):
     """The headline WFEs with the interaction matrix poked at each amplitude of ``pokes``.
 
-    Soapy, the paper's simulator, calibrates with a 1 rad poke; aobook pokes 20 rad
-    (``SystemConfig.calibration_poke``; DESIGN.md, "Calibration"). For each scenario of
+    Soapy, the paper's simulator, calibrates with a small poke (its ``iMatValue``, 10 nm
+    or 0.126 rad at 500 nm, which 1 rad stands for within 1%: ``benchmarks/soapy_loop.py``);
+    aobook pokes 20 rad (``SystemConfig.calibration_poke``; DESIGN.md, "Calibration"). For each scenario of
     :data:`CALIBRATION_SCENARIOS` and each poke this runs the study's protocol (its
     seed, frames, cut-off, latency and networks, no linear predictors) on
     ``n_sequences`` sequences: the same phase and slopes at every poke, only the control
