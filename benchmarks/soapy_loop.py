@@ -186,8 +186,9 @@ def main():
 
 
 def print_table(record):
-    """Soapy against aobook at each magnitude, poke and latency, with the ratio."""
+    """Soapy against aobook at each magnitude, poke and latency, with the ratio, then their speed."""
     runs = record["runs"]
+    definition = record["definition"]
     print(f"\n{'magnitude':>9} {'poke rad':>8} {'latency':>7} {'Soapy nm':>14} {'aobook nm':>14} {'ratio':>6}")
     for magnitude in MAGNITUDES:
         for poke in SOAPY_POKES:
@@ -199,6 +200,14 @@ def print_table(record):
                 s, a = soapy["loops"][f"latency {k}"], ours["loops"][f"latency {k}"]
                 print(f"{magnitude:>9g} {poke:>8.4g} {k:>7} {s['mean_nm']:>8.1f} +- {s['sem_nm']:<3.1f} "
                       f"{a['mean_nm']:>8.1f} +- {a['sem_nm']:<3.1f} {s['mean_nm'] / a['mean_nm']:>6.3f}")
+    # wall time per sequence of every loop at once, calibration included, in this run (the parts
+    # share the cores, so the ratio is rough)
+    per_sequence = {name: [run["wall_time_s"] / definition[f"{name}_sequences"]
+                           for key, run in runs.items() if key.startswith(name)] for name in ("soapy", "aobook")}
+    if all(per_sequence.values()):
+        soapy_s, aobook_s = (float(np.mean(v)) for v in per_sequence.values())
+        print(f"\nwall time per {definition['n_frames']}-frame sequence: Soapy {soapy_s:.2f} s, aobook {aobook_s:.2f} s; "
+              f"ratio Soapy / aobook {soapy_s / aobook_s:.1f}")
 
 
 if __name__ == "__main__":
