@@ -33,6 +33,7 @@ import argparse
 import json
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -182,6 +183,7 @@ def main():
         for key, value in soapy_parts:
             store(key, value)
             print(f"{key}: done, own-loop check {value['own_loop_check_nm']}", flush=True)
+    shutil.rmtree(work)  # the workers' logs and outputs; kept only when one fails
     print_table(record)
 
 
