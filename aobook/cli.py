@@ -358,7 +358,7 @@ def _build_parser():
     de.set_defaults(func=_data_efficiency)
     ca = sub.add_parser("calibration", help="the headline WFEs with a 20 rad and a 1 rad calibration poke")
     ca.add_argument("--pokes", type=float, nargs="+", default=[20.0, 1.0],
-                    help="poke amplitudes in rad at 500 nm (20 1; Soapy pokes 1)")
+                    help="poke amplitudes in rad at 500 nm (20 1; 1 rad stands for Soapy's 10 nm)")
     ca.add_argument("--sequences", type=int, default=200, help="test sequences per scenario and poke (200)")
     ca.add_argument("--save", default="data/results/calibration.json", help="JSON output")
     ca.set_defaults(func=_calibration)

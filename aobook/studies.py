@@ -333,7 +333,7 @@ def _adaptive(slopes, latency_frames):
 
     Two frames and a ridge of 1e4, from ``tools/tune_predictors.py``'s scan
     (``data/results/predictor-tuning.json``). A lighter ridge lets 100 frames overfit
-    its 10,512 weights (1e3: 7% worse than the prior); 1e4 and 1e5 stay within 0.2% of
+    its 10,440 weights (145 regressors x 72 slopes; 1e3: 7% worse than the prior); 1e4 and 1e5 stay within 0.2% of
     the prior: no setting learns much from one sequence.
     """
     from aobook.predictors import AdaptivePredictor
@@ -577,9 +577,10 @@ def calibration_comparison(save, pokes=(20.0, 1.0), n_sequences=200, command="",
 
     Soapy, the paper's simulator, calibrates with a small poke (its ``iMatValue``, 10 nm
     or 0.126 rad at 500 nm, which 1 rad stands for within 1%: ``benchmarks/soapy_loop.py``);
-    aobook pokes 20 rad (``SystemConfig.calibration_poke``; DESIGN.md, "Calibration"). For each scenario of
-    :data:`CALIBRATION_SCENARIOS` and each poke this runs the study's protocol (its
-    seed, frames, cut-off, latency and networks, no linear predictors) on
+    aobook pokes 20 rad (``SystemConfig.calibration_poke``; DESIGN.md, "Calibration").
+    For each scenario of :data:`CALIBRATION_SCENARIOS` and each poke this runs the
+    study's protocol (its seed, frames, cut-off, latency and networks, no linear
+    predictors) on
     ``n_sequences`` sequences: the same phase and slopes at every poke, only the control
     matrix differs.
 

@@ -48,7 +48,7 @@ import soapy  # noqa: E402
 from soapy import atmosphere, simulation  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from soapy_worker import soapy_config  # noqa: E402
+from soapy_worker import add_system_arguments, soapy_config  # noqa: E402
 
 
 #: The iteration whose readout ``Sim.runWfs`` skips at 150 Hz (module docstring).
@@ -151,26 +151,7 @@ def main():
     p.add_argument("--check-frames", type=int, default=0)
     p.add_argument("--n-actuators", type=int, default=64)
     p.add_argument("--svd-conditioning", type=float, default=0.05)
-    # the WFS and atmosphere, as benchmarks/soapy_worker.py takes them
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--pupil-size", type=int, default=112)
-    p.add_argument("--diameter", type=float, default=4.2)
-    p.add_argument("--obscuration", type=float, default=1.2)
-    p.add_argument("--n-subaps", type=int, default=7)
-    p.add_argument("--det-pixels", type=int, default=16)
-    p.add_argument("--fov", type=float, default=4.0)
-    p.add_argument("--fft-oversamp", type=int, default=3)
-    p.add_argument("--wavelength", type=float, default=600e-9)
-    p.add_argument("--magnitude", type=float, default=10.0)
-    p.add_argument("--zero-point", type=float, default=2e9)
-    p.add_argument("--read-noise", type=float, default=1.0)
-    p.add_argument("--threshold", type=float, default=0.1)
-    p.add_argument("--r0", type=float, default=0.16)
-    p.add_argument("--L0", type=float, default=25.0)
-    p.add_argument("--wind-speed", type=float, default=15.0)
-    p.add_argument("--frame-rate", type=float, default=150.0)
-    p.add_argument("--screen-size", type=int, default=1024)
+    add_system_arguments(p)  # the WFS and atmosphere, as benchmarks/soapy_worker.py takes them
     args = p.parse_args()
     args.warmup = 0
     for name in ("sequences", "frames"):

@@ -54,10 +54,8 @@ def soapy_config(args):
     }
 
 
-def main():
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--frames", type=int, default=300)
-    p.add_argument("--warmup", type=int, default=20)
+def add_system_arguments(p):
+    """The atmosphere and WFS options, with aobook's default SystemConfig as defaults."""
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--pupil-size", type=int, default=112)
@@ -77,6 +75,13 @@ def main():
     p.add_argument("--wind-speed", type=float, default=15.0)
     p.add_argument("--frame-rate", type=float, default=150.0)
     p.add_argument("--screen-size", type=int, default=1024)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--frames", type=int, default=300)
+    p.add_argument("--warmup", type=int, default=20)
+    add_system_arguments(p)
     args = p.parse_args()
 
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
