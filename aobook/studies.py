@@ -580,9 +580,8 @@ def calibration_comparison(save, pokes=(20.0, 1.0), n_sequences=200, command="",
     aobook pokes 20 rad (``SystemConfig.calibration_poke``; DESIGN.md, "Calibration").
     For each scenario of :data:`CALIBRATION_SCENARIOS` and each poke this runs the
     study's protocol (its seed, frames, cut-off, latency and networks, no linear
-    predictors) on
-    ``n_sequences`` sequences: the same phase and slopes at every poke, only the control
-    matrix differs.
+    predictors) on ``n_sequences`` sequences: the same phase and slopes at every poke,
+    only the control matrix differs.
 
     Parameters
     ----------
