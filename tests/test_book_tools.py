@@ -245,3 +245,16 @@ def test_physics_modules_do_not_import_plotting(module):
     bad = sorted(n for n in imported if n.startswith(("matplotlib", "aobook.plotting",
                                                        "aobook.book", "aobook.cli")))
     assert not bad, f"aobook/{module}.py imports {bad}: physics never imports plotting or the CLI"
+
+
+def test_markdown_table_aligns_numbers_right_and_checks_widths():
+    from aobook.book import markdown_table
+
+    table = markdown_table(["loop", "mean WFE [nm]", "share"], [["delayed", "165.0 +- 0.6", "1,000"],
+                                                               ["a|b", "-1.2", "12%"]], caption="Note.")
+    lines = table.data.splitlines()
+    assert lines[0] == "Note." and lines[2] == "| loop | mean WFE [nm] | share |"
+    assert lines[3] == "|:---|---:|---:|"
+    assert lines[5] == "| a\\|b | -1.2 | 12% |"
+    with pytest.raises(ValueError, match="2 cells for 3 columns"):
+        markdown_table(["a", "b", "c"], [["1", "2"]])
