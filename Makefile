@@ -3,9 +3,9 @@
 #   make book    set up .venv, execute every chapter, build the HTML book, print its path
 #   make test    set up .venv, then unit tests, every chapter executed (AOBOOK_QUICK=1;
 #                twice, figures compared), the Jupyter Book 2 acceptance build and the
-#                offline Sphinx book (-W) from those outputs side by side, and a
-#                headless-Chromium check of the built pages
-#   make lab     open the chapters as notebooks in JupyterLab (jupytext)
+#                offline Sphinx book (-W) from those outputs side by side, and
+#                headless-Chromium checks of the built pages and of a chapter in JupyterLab
+#   make lab     open the chapters as notebooks in JupyterLab (jupytext, jupyterlab-myst)
 #   make venv    create or update .venv from environment.txt (cheap when up to date)
 #   make clean   remove build outputs (not .venv)
 #
@@ -31,7 +31,6 @@ EXECUTED := $(BUILD)/executed
 SPHINX_CACHE := $(BUILD)/sphinx/jupyter-cache
 TIMINGS := $(BUILD)/timings.txt
 TIMED := $(CURDIR)/tools/timed.sh $(CURDIR)/$(TIMINGS)
-ALLOW_ROOT := $(if $(filter 0,$(shell id -u)),--allow-root)
 # pip's notes about local index folders that lack a package (this machine's pip config)
 PIP_NOISE := /^WARNING: Location 'file:.* is ignored/d
 # ipykernel's note, once per chapter kernel, that it talks over loopback TCP
@@ -42,7 +41,7 @@ KERNEL_NOISE := /Kernel is running over TCP without encryption/d
 export PATH := $(BIN):$(PATH)
 
 .PHONY: help venv book test test-unit test-chapters test-myst test-sphinx test-browser \
-        test-reproducible check-toc sphinx-conf sphinx-html-stored lab clean
+        test-lab test-reproducible check-toc sphinx-conf sphinx-html-stored lab clean
 
 help:
 	@sed -n '3,14p' Makefile | sed 's/^# \{0,1\}//'
@@ -89,15 +88,12 @@ book: check-toc
 	fi
 
 # JupyterLab with jupytext's contents manager: the MyST chapters open as notebooks
-# (double-click), and saving writes the .md back; no .ipynb is created.
+# (double-click), and saving writes the .md back; no .ipynb is created. jupyterlab-myst
+# renders their Markdown as MyST, with myst.yml's macros. It opens the first chapter in
+# a fresh workspace (the URL it prints). tools/lab.py holds every setting (tests/test_lab.py
+# starts the same); extra jupyter lab options: make lab LAB_ARGS=--port=8890
 lab: venv
-	@mkdir -p $(BUILD)/lab/settings
-	@echo '{"@jupyterlab/docmanager-extension:plugin": {"defaultViewers": {"markdown": "Jupytext Notebook", "myst": "Jupytext Notebook"}}}' \
-	  > $(BUILD)/lab/settings/overrides.json
-	jupyter lab $(ALLOW_ROOT) --no-browser \
-	  --ServerApp.contents_manager_class=jupytext.TextFileContentsManager \
-	  --LabApp.app_settings_dir=$(CURDIR)/$(BUILD)/lab/settings \
-	  --ServerApp.root_dir=$(CURDIR)/book
+	$(BIN)/python tools/lab.py $(LAB_ARGS)
 
 # --- tests ------------------------------------------------------------------------------
 # AOBOOK_QUICK=1 is exported for every recipe of `test` and of all its prerequisites
@@ -118,7 +114,7 @@ test: venv
 	@echo "make test: AOBOOK_QUICK=$$AOBOOK_QUICK"
 	@$(TIMED) "toc check" $(BIN)/python tools/myst_project.py check
 	@$(TIMED) "unit tests" $(BIN)/python -m pytest tests -q --durations=10 \
-	  --ignore=tests/test_browser.py --ignore=tests/test_reproducible.py
+	  --ignore=tests/test_browser.py --ignore=tests/test_reproducible.py --ignore=tests/test_lab.py
 	@$(TIMED) "chapters executed (tools/execute_chapters.py; AOBOOK_TWICE=$$AOBOOK_TWICE)" \
 	  env AOBOOK_EXECUTED=$(CURDIR)/$(EXECUTED) tests/run_chapters.sh
 	@$(TIMED) "Jupyter Book 2 (myst --strict) and Sphinx HTML book (-W) from those outputs, concurrently" \
@@ -126,13 +122,16 @@ test: venv
 	  "Sphinx HTML book" "$(MAKE) --no-print-directory sphinx-html-stored"
 	@$(TIMED) "browser (headless Chromium)" env AOBOOK_HTML_DIR=$(CURDIR)/$(SPHINX_HTML) \
 	  $(BIN)/python -m pytest tests/test_browser.py -v -rs
+	@$(TIMED) "a chapter run in JupyterLab (make lab's settings, headless Chromium)" \
+	  $(BIN)/python -m pytest tests/test_lab.py -v -rs
 	@$(TIMED) "same figures in both builds" env AOBOOK_HTML_DIR=$(CURDIR)/$(SPHINX_HTML) \
 	  AOBOOK_MYST_DIR=$(CURDIR)/$(MYST_OUT) $(BIN)/python -m pytest tests/test_reproducible.py -v
 	@echo "make test: step times"; cat $(TIMINGS)
 	@echo "make test: all steps passed"
 
 test-unit: venv
-	$(BIN)/python -m pytest tests -q --ignore=tests/test_browser.py --ignore=tests/test_reproducible.py
+	$(BIN)/python -m pytest tests -q --ignore=tests/test_browser.py --ignore=tests/test_reproducible.py \
+	  --ignore=tests/test_lab.py
 
 # test-chapters executes the chapters into $(EXECUTED); test-myst and test-sphinx
 # execute them (once, also when both are given) and build from the stored outputs.
@@ -158,6 +157,10 @@ sphinx-html-stored: check-toc
 
 test-browser: venv
 	AOBOOK_HTML_DIR=$(CURDIR)/$(SPHINX_HTML) $(BIN)/python -m pytest tests/test_browser.py -v -rs
+
+test-lab: export AOBOOK_QUICK := 1
+test-lab: venv
+	$(BIN)/python -m pytest tests/test_lab.py -v -rs
 
 test-reproducible: venv
 	AOBOOK_HTML_DIR=$(CURDIR)/$(SPHINX_HTML) AOBOOK_MYST_DIR=$(CURDIR)/$(MYST_OUT) \

@@ -17,6 +17,13 @@ so that nothing is written twice:
     be run as ``sphinx-build -c OUT book HTML``. myst-nb executes every chapter, or,
     with ``--stored-outputs``, shows the outputs that ``tools/execute_chapters.py``
     stored in the jupyter-cache ``CACHE`` and executes nothing.
+``lab-config OUT``
+    Write what JupyterLab (``make lab``, started by ``tools/lab.py``) takes from
+    ``myst.yml``: ``OUT/settings/overrides.json`` (the chapters open as Jupytext
+    notebooks; no news or update checks) and ``OUT/frontmatter.json``, the MyST page
+    frontmatter (the shared LaTeX macros) that ``tools/lab.py`` puts at the top of each
+    notebook's first Markdown cell as it opens, where the ``jupyterlab-myst`` extension
+    reads it (it reads neither ``myst.yml`` nor notebook metadata).
 ``offline-copy DEST``
     Copy the project (``myst.yml`` and ``book/``) to ``DEST`` with ``site.template``
     pointing at the local minimal template ``book/_templates/site``, so that
@@ -393,6 +400,46 @@ def write_sphinx_conf(project, out, timeout=1800, stored_outputs=None):
     return out
 
 
+# --- JupyterLab -----------------------------------------------------------------------
+
+#: JupyterLab settings of ``make lab``: MyST chapters (.md) open as Jupytext notebooks
+#: (double-click); no autosave, because jupytext writes a saved chapter back in its own
+#: style (the code cells' ``:label:``/``:caption:`` options as YAML blocks, expanded
+#: front matter) and a notebook is "modified" as soon as its kernel starts, so autosave
+#: would rewrite every chapter merely opened (saving stays explicit); and the lab neither
+#: fetches news nor checks for updates (offline).
+LAB_SETTINGS = {
+    "@jupyterlab/docmanager-extension:plugin": {
+        "defaultViewers": {"markdown": "Jupytext Notebook", "myst": "Jupytext Notebook"},
+        "autosave": False},
+    "@jupyterlab/apputils-extension:notification": {
+        "checkForUpdates": False, "fetchNews": "false"},
+}
+
+
+def lab_frontmatter(project):
+    """The MyST page frontmatter that JupyterLab needs from myst.yml: its ``math:`` macros.
+
+    jupyterlab-myst takes a notebook's frontmatter from a YAML block at the top of its
+    first Markdown cell only; the macros are given in myst.yml's own form
+    (``'\\sigBW': '\\sigma_{...}'``, arguments as ``#1``), which page frontmatter shares.
+    """
+    math = project["project"].get("math") or {}
+    return {"math": dict(math)} if math else {}
+
+
+def write_lab_config(project, out):
+    """Write ``out/settings/overrides.json`` and ``out/frontmatter.json``; return ``out``."""
+    out = Path(out)
+    (out / "settings").mkdir(parents=True, exist_ok=True)
+    (out / "settings" / "overrides.json").write_text(
+        json.dumps(LAB_SETTINGS, indent=1) + "\n", encoding="utf-8")
+    (out / "frontmatter.json").write_text(
+        json.dumps(lab_frontmatter(project), indent=1, ensure_ascii=False) + "\n",
+        encoding="utf-8")
+    return out
+
+
 # --- the offline myst build -----------------------------------------------------------
 
 def offline_copy(project, dest):
@@ -425,6 +472,8 @@ def main(argv=None):
     p.add_argument("--stored-outputs", default=None, metavar="CACHE",
                    help="show the outputs stored in this jupyter-cache (written by "
                         "tools/execute_chapters.py) instead of executing the chapters")
+    p = sub.add_parser("lab-config", help="write JupyterLab's settings and frontmatter")
+    p.add_argument("out")
     p = sub.add_parser("offline-copy", help="copy the project with the local template")
     p.add_argument("dest")
     args = parser.parse_args(argv)
@@ -440,6 +489,8 @@ def main(argv=None):
         print("\n".join(chapters(project)))
     elif args.command == "sphinx-conf":
         print(write_sphinx_conf(project, args.out, args.timeout, args.stored_outputs))
+    elif args.command == "lab-config":
+        print(write_lab_config(project, args.out))
     elif args.command == "offline-copy":
         print(offline_copy(project, args.dest))
     return 0
