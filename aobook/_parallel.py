@@ -56,7 +56,9 @@ def map_chunks(fn, n_items, chunk):
     """Call ``fn(start, stop)`` for consecutive chunks of ``range(n_items)``.
 
     The chunks run in ``min(torch.get_num_threads(), os.cpu_count())`` threads (in the
-    calling thread when that is 1, or when called from inside a chunk).
+    calling thread when that is 1, or when called from inside a chunk), torch
+    single-threaded in each: a closed loop measures one frame of a few sequences at a
+    time, where an OpenMP team costs far more than it gains.
 
     Returns
     -------
@@ -65,11 +67,13 @@ def map_chunks(fn, n_items, chunk):
     """
     bounds = [(s, min(s + chunk, n_items)) for s in range(0, n_items, chunk)]
     workers = min(torch.get_num_threads(), os.cpu_count() or 1, len(bounds))
-    if workers <= 1 or getattr(_STATE, "worker", False):
+    if getattr(_STATE, "worker", False):
         return [fn(a, b) for a, b in bounds]
     previous = torch.get_num_threads()
-    torch.set_num_threads(1)
+    torch.set_num_threads(1)       # one batch in this thread, too, runs torch single-threaded
     try:
+        if workers <= 1:
+            return [fn(a, b) for a, b in bounds]
         futures = [_pool(workers).submit(fn, a, b) for a, b in bounds]
         return [f.result() for f in futures]
     finally:

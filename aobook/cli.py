@@ -33,6 +33,12 @@ compare-regimes
 reproduce
     Run one of the paper's studies (``aobook.studies.STUDIES``) with its protocol,
     resumably, beside the linear predictors, and write ``data/results/STUDY.json``.
+closed-loop
+    Run the closed loop at one magnitude and latency: the integrator at its best gain (or
+    ``--gain``), pseudo-open-loop control (POLC) and POLC with the shipped LSTM and the
+    linear predictors, each gain tuned on sequences apart from the test, beside the
+    open-loop zero-delay and delayed loops of the same phase; ``--dm-gain-error``,
+    ``--misregistration`` and ``--rotation`` give the true DM a model error.
 evaluate
     Run shipped weights in the predictive loop on unseen test sequences and print the
     mean RMS WFE of the zero-delay, delayed, predictive, wind-known linear and
@@ -257,6 +263,75 @@ def _evaluate(args):
     return 0
 
 
+def _closed_loop(args):
+    import time
+
+    from aobook.atmosphere import single_layer
+    from aobook.baselines import reference_predictors
+    from aobook.closed_loop import ClosedLoopAO, score_controllers, tuned_controllers
+    from aobook.config import SystemConfig
+    from aobook.controllers import check_gain
+    from aobook.evaluation import check_protocol
+    from aobook.predictors import IteratedPredictor, StreamingLSTM, load_predictor
+    from aobook.provenance import git_commit, write_json
+    from aobook.wfs import n_slopes
+
+    if args.gain is not None:
+        check_gain(args.gain, "--gain")
+    if args.latency < 1:
+        raise ValueError(f"--latency = {args.latency} must be >= 1: a closed loop cannot apply a command "
+                         f"during the frame it is measured in")
+    check_protocol(args.sequences, args.frames, args.discard, args.latency, names=_PROTOCOL_FLAGS)
+    check_protocol(args.tune_sequences, args.frames, args.discard, args.latency,
+                   names={**_PROTOCOL_FLAGS, "n_sequences": "--tune-sequences"})
+    if not args.calibration_poke > 0:
+        raise ValueError(f"--calibration-poke = {args.calibration_poke} must be > 0 (rad at 500 nm)")
+    if not -1 < args.dm_gain_error:
+        raise ValueError(f"--dm-gain-error = {args.dm_gain_error} must be > -1 (the true DM response is "
+                         f"1 + this times the model's)")
+    t0 = time.perf_counter()
+    config = SystemConfig(magnitude=args.magnitude, calibration_poke=args.calibration_poke)
+    loop = ClosedLoopAO(config, dm_gain=1 + args.dm_gain_error, misregistration=(args.misregistration, 0.0),
+                        rotation=args.rotation)
+    profile = single_layer(wind_speed=args.wind_speed, wind_direction=args.wind_direction)
+    weights = args.weights or ("data/weights/mag10.pt" if args.latency == 1 else "data/weights/mag10-2frame.pt")
+    model, _ = load_predictor(weights, expected={"n_slopes": n_slopes(config)})
+    network = StreamingLSTM(model, metadata={"weights": str(weights)})
+    if network.latency_frames != args.latency:
+        if args.latency % network.latency_frames:
+            raise ValueError(f"--weights {weights} predicts {network.latency_frames} frames ahead, which does not "
+                             f"divide --latency {args.latency}")
+        network = IteratedPredictor(network, n_steps=args.latency // network.latency_frames)
+    predictors = {"LSTM": network}
+    if not args.no_linear:
+        predictors.update(reference_predictors(config, args.wind_speed, args.wind_direction, args.latency,
+                                               n_sequences=args.fit_sequences, progress=True))
+    print(f"aobook closed-loop: magnitude {args.magnitude:g}, latency {args.latency} frame(s), wind "
+          f"{args.wind_speed:g} m/s, calibration poke {args.calibration_poke:g} rad, true DM: gain "
+          f"{1 + args.dm_gain_error:g}, shift {args.misregistration:g} subaperture, rotation {args.rotation:g} deg; "
+          f"gains tuned on {args.tune_sequences} sequences (seed {args.tune_seed}); {args.sequences} test "
+          f"sequences of {args.frames} frames (seed {args.seed}), means from frame {args.discard}", flush=True)
+    controllers, tuning = tuned_controllers(loop, profile, predictors, args.latency, integrator_gain=args.gain,
+                                            n_sequences=args.tune_sequences, n_frames=args.frames,
+                                            seed=args.tune_seed, start_frame=args.discard, progress=True)
+    scores = score_controllers(loop, profile, controllers, args.sequences, args.frames, seed=args.seed,
+                               start_frame=args.discard, latency_frames=args.latency, progress=True)
+    labels = {"zero-delay": "zero-delay (open loop)", "delayed": f"delayed (open loop, {args.latency} frame(s))"}
+    labels.update({name: f"{name} (gain {tuning[name]['gain']:g})" for name in controllers})
+    for name, label in labels.items():
+        print(f"{label}: {scores.mean(name):.1f} ± {scores.sem(name):.1f} nm")
+    for name in controllers:
+        if name != "integrator":
+            diff, sem = scores.paired(name, "integrator")
+            print(f"{name} - integrator, per sequence: {diff:+.2f} ± {sem:.2f} nm")
+    if args.save:
+        write_json(args.save, {**scores.summary(), "tuning": tuning, "model_error": loop.model_error,
+                               "config": config.to_dict(), "wall_time_s": round(time.perf_counter() - t0, 1),
+                               "command": "python -m aobook closed-loop " + " ".join(args.argv),
+                               "commit": git_commit()})
+    return 0
+
+
 def _defaults(argv, command, module, function):
     """The default of each parameter of ``module.function``, read only when ``command`` runs.
 
@@ -405,6 +480,33 @@ def _build_parser(argv=()):
                          "can run at once and share the results file")
     rp.add_argument("--save", default=None, help="results file (data/results/STUDY.json)")
     rp.set_defaults(func=_reproduce)
+    cl = sub.add_parser("closed-loop", help="integrator, POLC and POLC with predictors, in closed loop")
+    cl.add_argument("--magnitude", type=float, default=10.0, help="guide-star magnitude (10)")
+    cl.add_argument("--latency", type=int, default=1, help="frames from a measurement to its command, >= 1 (1)")
+    cl.add_argument("--gain", type=float, default=None,
+                    help="integrator gain in (0, 2] instead of the best of the tuning scan")
+    cl.add_argument("--calibration-poke", type=float, default=20.0,
+                    help="poke of the interaction matrix in rad at 500 nm (20)")
+    cl.add_argument("--dm-gain-error", type=float, default=0.0,
+                    help="the true DM responds 1 + this times the model's (0; 0.1 is a 10%% error)")
+    cl.add_argument("--misregistration", type=float, default=0.0,
+                    help="lateral shift of the true DM along x, in subapertures (0)")
+    cl.add_argument("--rotation", type=float, default=0.0, help="rotation of the true DM in deg (0)")
+    cl.add_argument("--wind-speed", type=float, default=15.0, help="wind speed in m/s (15)")
+    cl.add_argument("--wind-direction", type=float, default=0.0, help="wind direction in deg (0)")
+    cl.add_argument("--weights", default=None,
+                    help="the LSTM inside POLC (data/weights/mag10.pt at latency 1, mag10-2frame.pt at 2)")
+    cl.add_argument("--no-linear", action="store_true", help="skip POLC with the linear predictors")
+    cl.add_argument("--fit-sequences", type=int, default=600,
+                    help="60-frame open-loop sequences each linear predictor is fitted on (600)")
+    cl.add_argument("--sequences", type=int, default=50, help="test sequences (50)")
+    cl.add_argument("--tune-sequences", type=int, default=20, help="sequences every gain is tuned on (20)")
+    cl.add_argument("--frames", type=int, default=100, help="frames per sequence (100)")
+    cl.add_argument("--discard", type=int, default=30, help="first frame of the means (30)")
+    cl.add_argument("--seed", type=int, default=2026, help="seed of the test sequences (2026)")
+    cl.add_argument("--tune-seed", type=int, default=9001, help="seed of the tuning sequences (9001)")
+    cl.add_argument("--save", default=None, help="write the scores and the tuning scans to this JSON file")
+    cl.set_defaults(func=_closed_loop)
     ev = sub.add_parser("evaluate", help="WFE of the predictive loop with saved weights")
     ev.add_argument("--weights", default="data/weights/mag10.pt", help="weights file")
     ev.add_argument("--magnitude", type=float, default=10.0, help="guide-star magnitude (10)")

@@ -106,14 +106,61 @@ class DeformableMirror:
             self.influence, self.actuator_positions = soapy_piezo_influence(config)
             self.pitch = float(self.actuator_positions[1, 0] - self.actuator_positions[0, 0])
         else:
-            x = (np.arange(config.n_pupil) + 0.5) * config.pixel_scale - config.telescope_diameter / 2
-            dx = x[None, :] - self.actuator_positions[:, 0, None]  # (n_act, n)
-            dy = x[None, :] - self.actuator_positions[:, 1, None]
-            alpha = np.log(config.dm_coupling) / pitch**2
-            # separable Gaussian: h = exp(alpha dy^2) exp(alpha dx^2)
-            self.influence = (np.exp(alpha * dy**2)[:, :, None]
-                              * np.exp(alpha * dx**2)[:, None, :]).astype(np.float32)
+            self.influence = self._gaussian_influence(self.actuator_positions)
         self._flat_influence = self.influence.reshape(self.n_actuators, -1)
+
+    def _gaussian_influence(self, positions):
+        """Gaussian influence functions (rad per unit command) of actuators at ``positions`` (m), on the pupil grid."""
+        config = self.config
+        x = (np.arange(config.n_pupil) + 0.5) * config.pixel_scale - config.telescope_diameter / 2
+        dx = x[None, :] - positions[:, 0, None]  # (n_act, n)
+        dy = x[None, :] - positions[:, 1, None]
+        alpha = np.log(config.dm_coupling) / self.pitch**2
+        # separable Gaussian along the grid's axes: h = exp(alpha dy^2) exp(alpha dx^2); the
+        # Gaussian is isotropic, so a rotated grid of actuators needs no other form
+        return (np.exp(alpha * dy**2)[:, :, None] * np.exp(alpha * dx**2)[:, None, :]).astype(np.float32)
+
+    def misregistered(self, gain=1.0, shift=(0.0, 0.0), rotation=0.0):
+        """The same DM as the WFS would find it after a model error: the true DM of a closed loop.
+
+        Parameters
+        ----------
+        gain : float
+            Its response relative to the calibrated one (1: as calibrated).
+        shift : tuple of float
+            Lateral misregistration (x, y) of the actuator grid against the WFS, in
+            actuator pitches (one pitch is one subaperture).
+        rotation : float
+            Rotation of the actuator grid about the pupil centre, in degrees.
+
+        Returns
+        -------
+        DeformableMirror
+            A copy whose ``influence`` holds the moved and scaled influence functions.
+
+        Raises
+        ------
+        ValueError
+            For a non-positive gain, or a moved Soapy ``Piezo`` DM (only the Gaussian
+            influence functions are defined off their grid).
+        """
+        if not float(gain) > 0:
+            raise ValueError(f"gain = {gain!r} must be > 0 (the DM's true response relative to its model)")
+        moved = tuple(shift) != (0.0, 0.0) or float(rotation) != 0.0
+        if moved and self.config.dm_influence != "gaussian":
+            raise ValueError(f"a misregistered DM needs dm_influence = 'gaussian'; this one is "
+                             f"{self.config.dm_influence!r}")
+        other = DeformableMirror.__new__(DeformableMirror)
+        other.__dict__.update(self.__dict__)
+        influence = self.influence
+        if moved:
+            angle = np.deg2rad(float(rotation))
+            rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+            other.actuator_positions = self.actuator_positions @ rot.T + np.asarray(shift, float) * self.pitch
+            influence = self._gaussian_influence(other.actuator_positions)
+        other.influence = (influence * np.float32(gain)).astype(np.float32)
+        other._flat_influence = other.influence.reshape(self.n_actuators, -1)
+        return other
 
     def surface(self, commands):
         """DM phase for commands of shape (..., n_actuators), in rad at 500 nm.

@@ -41,8 +41,8 @@ from aobook.provenance import sha256
 from aobook.results import ResultsFile, jsonable
 from aobook.wfs import n_slopes
 
-__all__ = ["DATA", "PAPER_FIGURES", "SCHEMA", "STUDIES", "Scenario", "Study", "book_results", "load_results",
-           "network_predictors", "reproduce"]
+__all__ = ["DATA", "PAPER_FIGURES", "SCHEMA", "STUDIES", "ClosedLoopScenario", "ClosedLoopStudy", "Scenario", "Study",
+           "book_results", "load_results", "network_predictors", "reproduce"]
 
 #: Folder of the shipped weights and results (the repository's ``data/``).
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -373,6 +373,12 @@ def load_results(study, path=None):
     weights on disk now and the baselines' current constants. Loops and scenarios the
     study does not ask for may be there too.
     """
+    if isinstance(study, ClosedLoopStudy):
+        record = _store(study, path).load()
+        if record is None or not all(_closed_loop_valid(record["scenarios"].get(s.name), study, s)
+                                     for s in study.scenarios):
+            return None
+        return record
     try:
         _, identities = _loops_and_identities(study)
     except ValueError:
@@ -499,6 +505,8 @@ def reproduce(study, save=None, progress=True, command="", scenarios=None):
         if unknown or not scenarios:
             raise ValueError(f"scenarios = {list(scenarios)!r}: give names of {study.name!r}'s scenarios: "
                              + ", ".join(repr(n) for n in names))
+    if isinstance(study, ClosedLoopStudy):
+        return _reproduce_closed_loop(study, save, progress, command, scenarios)
     wanted = [s for s in study.scenarios if scenarios is None or s.name in scenarios]
     store = _store(study, save)
     networks, identities = _loops_and_identities(study)
@@ -538,3 +546,237 @@ def reproduce(study, save=None, progress=True, command="", scenarios=None):
     if record is None:
         raise ValueError(f"study {study.name!r}: no scenario to run")
     return record
+
+
+# --- the closed-loop study ------------------------------------------------------------------
+
+#: The network inside POLC at each latency: the one-frame Mag-10, or the two-frame one.
+_CLOSED_LOOP_NETWORKS = {1: "mag10", 2: "mag10-2frame"}
+
+
+@dataclass(frozen=True)
+class ClosedLoopScenario:
+    """One closed-loop test: a guide star, a latency, a wind and the true DM's model error.
+
+    Parameters
+    ----------
+    name : str
+    magnitude : float
+    latency_frames : int
+        L >= 1 (:mod:`aobook.closed_loop`).
+    wind_speed, wind_direction : float
+        m/s, deg (one layer, r0 of the study).
+    dm_gain, misregistration, rotation : float
+        The true DM against the controllers' model (:class:`aobook.closed_loop.ClosedLoopAO`):
+        its response (1 as calibrated), its shift along x (subapertures) and rotation (deg).
+    predictors : tuple of str
+        What runs inside POLC: ``"LSTM"`` (the network of the latency,
+        ``data/weights/mag10.pt`` or ``mag10-2frame.pt``) and baselines of
+        :data:`aobook.baselines.BASELINES`, fitted on open-loop slopes.
+    n_sequences : int, optional
+        Test sequences, the study's when None.
+    """
+
+    name: str
+    magnitude: float = 10.0
+    latency_frames: int = 1
+    wind_speed: float = 15.0
+    wind_direction: float = 0.0
+    dm_gain: float = 1.0
+    misregistration: float = 0.0
+    rotation: float = 0.0
+    predictors: tuple = ("LSTM",) + REFERENCE_BASELINES
+    n_sequences: int | None = None
+
+    def layer_profile(self, r0):
+        """The single layer of the test at Fried parameter ``r0`` (m)."""
+        return single_layer(r0=r0, wind_speed=self.wind_speed, wind_direction=self.wind_direction)
+
+    def winds(self, n_sequences, n_frames):
+        """The profile's constant wind (for the baselines' fitting sets)."""
+        return None, None
+
+    def loops(self):
+        """The controllers of this scenario."""
+        return ("integrator", "POLC", *(f"POLC + {name}" for name in self.predictors))
+
+
+@dataclass(frozen=True)
+class ClosedLoopStudy:
+    """The closed-loop study: the integrator at its best gain, POLC and POLC with predictors.
+
+    Every gain is the best of a scan (:data:`aobook.closed_loop.INTEGRATOR_GAINS`,
+    :data:`~aobook.closed_loop.POLC_GAINS`) on ``tune_sequences`` sequences of the
+    scenario's own conditions and system (model error included), seeded apart from the
+    test; the test is ``n_sequences`` unseen sequences with the open-loop zero-delay and
+    delayed loops of the same phase.
+    """
+
+    name: str
+    section: str
+    r0: float
+    scenarios: tuple
+    n_sequences: int = 1000
+    n_frames: int = 100
+    seed: int = 2026
+    start_frame: int = 30
+    tune_sequences: int = 30
+    tune_seed: int = 9001
+    n_fit: int = 600
+    integrator_gains: tuple = ()
+    polc_gains: tuple = ()
+    quick: dict = field(default_factory=dict)
+
+    @property
+    def latency_frames(self):
+        """The largest latency of the scenarios (what a protocol check must allow)."""
+        return max(s.latency_frames for s in self.scenarios)
+
+    @property
+    def magnitude(self):
+        """The magnitude of the first scenario (the study's headline)."""
+        return self.scenarios[0].magnitude
+
+    def loops(self):
+        """Every controller some scenario runs."""
+        return tuple(dict.fromkeys(name for s in self.scenarios for name in s.loops()))
+
+    def config(self, scenario):
+        """The system of a scenario (the controllers' model is calibrated on it)."""
+        return SystemConfig(magnitude=scenario.magnitude)
+
+    def to_dict(self):
+        return jsonable(dataclasses.asdict(self))
+
+    def protocol(self):
+        """The definition without its scenarios and quick mode (matched entry by entry)."""
+        out = self.to_dict()
+        for key in ("scenarios", "quick"):
+            out.pop(key)
+        return out
+
+    def weights_paths(self):
+        """Weights of the network of each latency that a scenario runs."""
+        names = [_CLOSED_LOOP_NETWORKS[s.latency_frames] for s in self.scenarios if "LSTM" in s.predictors]
+        return {name: DATA / "weights" / f"{name}.pt" for name in names}
+
+    def quick_run(self):
+        """The book's quick mode: the named scenarios, 6 sequences, short tuning."""
+        changes = {"n_sequences": 6, "tune_sequences": 4, "n_fit": 30, "n_frames": 60, **self.quick}
+        names = changes.pop("scenarios", [self.scenarios[0].name])
+        return dataclasses.replace(self, scenarios=tuple(s for s in self.scenarios if s.name in names), quick={},
+                                   **changes)
+
+
+def _closed_loop_entry(study, scenario, networks, progress):
+    """Tune and score every controller of one closed-loop scenario; its results entry."""
+    from aobook.closed_loop import ClosedLoopAO, score_controllers, tuned_controllers
+
+    t0 = time.perf_counter()
+    config = study.config(scenario)
+    loop = ClosedLoopAO(config, dm_gain=scenario.dm_gain, misregistration=(scenario.misregistration, 0.0),
+                        rotation=scenario.rotation)
+    profile = scenario.layer_profile(study.r0)
+    data = FittingData(config, study, scenario, scenario.latency_frames, progress=progress)
+    baselines = [name for name in scenario.predictors if name != "LSTM"]
+    predictors = registry.BASELINES.fit(baselines, data)
+    if "LSTM" in scenario.predictors:
+        predictors = {"LSTM": networks[_CLOSED_LOOP_NETWORKS[scenario.latency_frames]], **predictors}
+    predictors = {name: predictors[name] for name in scenario.predictors}
+    controllers, tuning = tuned_controllers(
+        loop, profile, predictors, scenario.latency_frames, integrator_gains=study.integrator_gains,
+        polc_gains=study.polc_gains, n_sequences=study.tune_sequences, n_frames=study.n_frames,
+        seed=study.tune_seed, start_frame=study.start_frame, progress=progress)
+    n_sequences = scenario.n_sequences or study.n_sequences
+    scores = score_controllers(loop, profile, controllers, n_sequences, study.n_frames, seed=study.seed,
+                               start_frame=study.start_frame, latency_frames=scenario.latency_frames,
+                               progress=progress)
+    identities = {name: registry.BASELINES[name].identity() for name in baselines}
+    if "LSTM" in scenario.predictors:
+        identities["LSTM"] = networks[_CLOSED_LOOP_NETWORKS[scenario.latency_frames]].metadata["weights"]
+    return {"definition": jsonable(dataclasses.asdict(scenario)), **scores.summary(), "tuning": jsonable(tuning),
+            "identities": jsonable(identities), "model_error": loop.model_error,
+            "fits": jsonable({name: p.metadata for name, p in predictors.items() if name != "LSTM"}),
+            "wall_time_s": round(time.perf_counter() - t0, 1)}
+
+
+def _closed_loop_networks(study):
+    """The streaming network of each latency the study's scenarios run, or a clear error."""
+    missing = [path.name for path in study.weights_paths().values() if not path.is_file()]
+    if missing:
+        raise ValueError(f"study {study.name!r} needs weights that are not in data/weights/: {', '.join(missing)}; "
+                         f"train them with python -m aobook train (see README.md)")
+    out = {}
+    for name, path in study.weights_paths().items():
+        model, _ = load_predictor(path, expected={"n_slopes": n_slopes(SystemConfig())})
+        weights = {"path": path.relative_to(DATA.parent).as_posix(), "sha256": sha256(path)}
+        out[name] = StreamingLSTM(model, metadata={"weights": weights})
+    return out
+
+
+def _closed_loop_identities(study, scenario):
+    """What a stored closed-loop entry must have been made with to be reused."""
+    out = {name: registry.BASELINES[name].identity() for name in scenario.predictors if name != "LSTM"}
+    if "LSTM" in scenario.predictors:
+        path = DATA / "weights" / f"{_CLOSED_LOOP_NETWORKS[scenario.latency_frames]}.pt"
+        out["LSTM"] = {"path": path.relative_to(DATA.parent).as_posix(), "sha256": sha256(path)}
+    return jsonable(out)
+
+
+def _closed_loop_valid(entry, study, scenario):
+    return (entry is not None and entry.get("definition") == jsonable(dataclasses.asdict(scenario))
+            and entry.get("identities") == _closed_loop_identities(study, scenario))
+
+
+def _reproduce_closed_loop(study, save, progress, command, scenarios):
+    """:func:`reproduce` for a :class:`ClosedLoopStudy`: each scenario whose entry is missing or stale."""
+    store = _store(study, save)
+    wanted = [s for s in study.scenarios if scenarios is None or s.name in scenarios]
+    networks = _closed_loop_networks(study)
+    record = store.load()
+    for scenario in tqdm(wanted, desc=f"reproduce {study.name}", unit="scenario", disable=not progress):
+        if _closed_loop_valid(store.entries().get(scenario.name), study, scenario):
+            continue
+        entry = _closed_loop_entry(study, scenario, networks, progress)
+
+        def change(current, name=scenario.name, entry=entry):
+            current["scenarios"][name] = entry
+            current["study"] = study.to_dict()
+            return current
+        record = store.update(change, command)
+    return record
+
+
+#: Model errors of the true DM at magnitude 10, latency 1: its response, a lateral shift
+#: (subapertures) and a rotation (deg), one at a time, and the pair of the robustness test.
+_MODEL_ERRORS = (
+    *(ClosedLoopScenario(f"DM gain {g:g}", dm_gain=g, predictors=("LSTM",), n_sequences=200)
+      for g in (0.7, 0.9, 1.1, 1.3)),
+    *(ClosedLoopScenario(f"shift {d:g}", misregistration=d, predictors=("LSTM",), n_sequences=200)
+      for d in (0.1, 0.2, 0.3)),
+    *(ClosedLoopScenario(f"rotation {r:g} deg", rotation=r, predictors=("LSTM",), n_sequences=200)
+      for r in (1.0, 2.0)),
+    ClosedLoopScenario("DM gain 1.1, shift 0.1", dm_gain=1.1, misregistration=0.1, n_sequences=200),
+)
+
+
+#: The operator's gain against the guide star: the integrator and POLC alone at the other
+#: magnitudes of 5-14, at both latencies.
+_GAIN_SCANS = tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}, no predictor", magnitude=m, latency_frames=k,
+                                       predictors=(), n_sequences=100)
+                    for m in (5.0, 7.0, 8.0, 9.0, 11.0, 13.0, 14.0) for k in (1, 2))
+
+
+def _closed_loop_study():
+    from aobook.closed_loop import INTEGRATOR_GAINS, POLC_GAINS
+
+    return ClosedLoopStudy(
+        "closed-loop", "5", r0=0.16, integrator_gains=INTEGRATOR_GAINS, polc_gains=POLC_GAINS,
+        scenarios=tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}", magnitude=m, latency_frames=k,
+                                           n_sequences=None if m == 10 else 500)
+                        for m in (10.0, 6.0, 12.0) for k in (1, 2)) + _MODEL_ERRORS + _GAIN_SCANS,
+        quick={"scenarios": ("magnitude 10, latency 1",), "integrator_gains": (0.5, 0.9, 1.3),
+               "polc_gains": (0.7, 1.0)})
+
+
+STUDIES[_closed_loop_study().name] = _closed_loop_study()
