@@ -57,6 +57,7 @@ project:
     - file: book/varying-wind.md
     - file: book/multi-layer.md
     - file: book/two-frame-latency.md
+    - file: book/closed-loop.md
     - file: book/linear-predictors.md
     - file: book/reproduction.md
 site:

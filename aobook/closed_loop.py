@@ -196,8 +196,9 @@ class ClosedLoopResult:
         Zernike coefficients (rad at 500 nm) of the residual of each controller, and of
         the turbulence under ``"turbulence"``.
     slopes : dict of str to numpy.ndarray, shape (n_sequences, n_frames, n_slopes), or None
-        Residual slopes (arcsec) of each controller, and the DM commands applied under
-        ``"NAME commands"`` (when kept).
+        Residual slopes (arcsec) of each controller, the DM commands applied under
+        ``"NAME commands"`` and the open-loop slopes of the same phase under
+        ``"open loop"`` (when kept).
     """
 
     def __init__(self):
@@ -264,7 +265,8 @@ def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, l
         Noll indices (2-36) whose Zernike coefficients to record, of the turbulence and
         of each controller's residual.
     keep_slopes : bool
-        Also keep each controller's residual slopes and applied commands.
+        Also keep each controller's residual slopes and applied commands, and the
+        open-loop slopes.
 
     Returns
     -------
@@ -299,7 +301,7 @@ def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, l
         result.modes = {name: np.empty((n_sequences, n_frames, len(index)))
                         for name in ["turbulence", *controllers]}
     if keep_slopes:
-        result.slopes = {}
+        result.slopes = {"open loop": np.empty((n_sequences, n_frames, n_sl), np.float32)}
         for name in controllers:
             result.slopes[name] = np.empty((n_sequences, n_frames, n_sl), np.float32)
             result.slopes[f"{name} commands"] = np.empty((n_sequences, n_frames, n_act), np.float32)
@@ -313,6 +315,8 @@ def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, l
         for key, applied in (("zero-delay", open_slopes), ("delayed", delayed(open_slopes, latency_frames))):
             result.wfe[key][lo:hi] = system.wfe(phase, applied)
         terms = loop.pupil_terms(phase)
+        if keep_slopes:
+            result.slopes["open loop"][lo:hi] = open_slopes
         if zernike is not None:
             turbulence = phase[..., zernike.mask] @ projection.T
             result.modes["turbulence"][lo:hi] = turbulence

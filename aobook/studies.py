@@ -750,21 +750,19 @@ def _reproduce_closed_loop(study, save, progress, command, scenarios):
 #: Model errors of the true DM at magnitude 10, latency 1: its response, a lateral shift
 #: (subapertures) and a rotation (deg), one at a time, and the pair of the robustness test.
 _MODEL_ERRORS = (
-    *(ClosedLoopScenario(f"DM gain {g:g}", dm_gain=g, predictors=("LSTM",), n_sequences=200)
-      for g in (0.7, 0.9, 1.1, 1.3)),
-    *(ClosedLoopScenario(f"shift {d:g}", misregistration=d, predictors=("LSTM",), n_sequences=200)
-      for d in (0.1, 0.2, 0.3)),
-    *(ClosedLoopScenario(f"rotation {r:g} deg", rotation=r, predictors=("LSTM",), n_sequences=200)
-      for r in (1.0, 2.0)),
     ClosedLoopScenario("DM gain 1.1, shift 0.1", dm_gain=1.1, misregistration=0.1, n_sequences=200),
+    *(ClosedLoopScenario(f"DM gain {g:g}", dm_gain=g, predictors=("LSTM",), n_sequences=200) for g in (0.7, 1.3)),
+    *(ClosedLoopScenario(f"shift {d:g}", misregistration=d, predictors=("LSTM",), n_sequences=200)
+      for d in (0.1, 0.3)),
+    ClosedLoopScenario("rotation 2 deg", rotation=2.0, predictors=("LSTM",), n_sequences=200),
 )
 
 
-#: The operator's gain against the guide star: the integrator and POLC alone at the other
-#: magnitudes of 5-14, at both latencies.
+#: The operator's gain against the guide star: the integrator and POLC alone at two more
+#: magnitudes, a bright and the faintest of the book's sweep, at both latencies.
 _GAIN_SCANS = tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}, no predictor", magnitude=m, latency_frames=k,
                                        predictors=(), n_sequences=100)
-                    for m in (5.0, 7.0, 8.0, 9.0, 11.0, 13.0, 14.0) for k in (1, 2))
+                    for m in (8.0, 14.0) for k in (1, 2))
 
 
 def _closed_loop_study():

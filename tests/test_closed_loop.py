@@ -261,3 +261,19 @@ def test_closed_loop_cli_refuses_bad_input(argv, flag, capsys):
 
     assert main(["closed-loop", *argv]) == 2
     assert flag in capsys.readouterr().err
+
+
+def test_closed_loop_study_quick_run_is_stored_and_reused(tmp_path):
+    """The study's quick run writes its entry, and a rerun reuses it without computing."""
+    from aobook.studies import STUDIES, load_results, reproduce
+
+    study = STUDIES["closed-loop"].quick_run()
+    path = tmp_path / "closed-loop.json"
+    record = reproduce(study, save=path, progress=False)
+    entry = record["scenarios"]["magnitude 10, latency 1"]
+    assert set(entry["loops"]) == {"zero-delay", "delayed", "integrator", "POLC", "POLC + LSTM",
+                                   "POLC + wind-known linear", "POLC + wind-blind linear"}
+    assert entry["tuning"]["integrator"]["gain"] in study.integrator_gains
+    assert load_results(study, path) is not None
+    again = reproduce(study, save=path, progress=False)
+    assert again["scenarios"]["magnitude 10, latency 1"]["wall_time_s"] == entry["wall_time_s"]
