@@ -31,7 +31,8 @@ compare-regimes
     512, loss on every step, 12 epochs) on a small training set, and compare their
     prediction MSE on unseen sequences: what the CPU regime costs in accuracy.
 reproduce
-    Run one of the paper's studies (``aobook.studies.STUDIES``) with its protocol,
+    Run one of the paper's studies (``aobook.studies.STUDIES``), or the closed-loop
+    study (``aobook.studies.CLOSED_LOOP``), with its protocol,
     resumably, beside the linear predictors, and write ``data/results/STUDY.json``.
 closed-loop
     Run the closed loop at one magnitude and latency: the integrator at its best gain (or
@@ -174,24 +175,24 @@ def _calibration(args):
 
 def _reproduce(args):
     from aobook.evaluation import check_protocol
-    from aobook.studies import STUDIES, reproduce
+    from aobook.studies import ALL_STUDIES, reproduce
 
     if args.all == (args.study is not None):
-        raise ValueError(f"give one study or --all; studies: {', '.join(STUDIES)}")
+        raise ValueError(f"give one study or --all; studies: {', '.join(ALL_STUDIES)}")
     if args.all and args.scenario:
         raise ValueError("--scenario needs one study, not --all")
     if args.scenario:
-        allowed = [s.name for s in STUDIES[args.study].scenarios] if args.study in STUDIES else []
+        allowed = [s.name for s in ALL_STUDIES[args.study].scenarios] if args.study in ALL_STUDIES else []
         unknown = [name for name in args.scenario if name not in allowed]
         if allowed and unknown:
             raise ValueError(f"--scenario {unknown[0]!r} is not a scenario of {args.study!r}; allowed: "
                              + ", ".join(repr(n) for n in allowed))
-    names = list(STUDIES) if args.all else [args.study]
-    if not set(names) <= set(STUDIES):
-        raise ValueError(f"study {args.study!r} unknown; allowed: {', '.join(STUDIES)}")
+    names = list(ALL_STUDIES) if args.all else [args.study]
+    if not set(names) <= set(ALL_STUDIES):
+        raise ValueError(f"study {args.study!r} unknown; allowed: {', '.join(ALL_STUDIES)}")
     failed = []
     for name in names:
-        study = STUDIES[name]
+        study = ALL_STUDIES[name]
         if args.sequences is not None:
             check_protocol(args.sequences, study.n_frames, study.start_frame, study.latency_frames,
                            names=_PROTOCOL_FLAGS)
@@ -357,10 +358,10 @@ class _Values(list):
 
 def _studies_epilog():
     """The studies ``reproduce`` accepts, each with its scenarios and what it scores."""
-    from aobook.studies import STUDIES
+    from aobook.studies import ALL_STUDIES
 
     lines = ["studies and their scenarios (--scenario NAME):"]
-    for name, study in STUDIES.items():
+    for name, study in ALL_STUDIES.items():
         lines.append(f"  {name} (paper section {study.section}; {', '.join(study.loops())})")
         lines.extend(f"      {scenario.name!r}" for scenario in study.scenarios)
     return "\n".join(lines)

@@ -41,8 +41,8 @@ from aobook.provenance import sha256
 from aobook.results import ResultsFile, jsonable
 from aobook.wfs import n_slopes
 
-__all__ = ["DATA", "PAPER_FIGURES", "SCHEMA", "STUDIES", "ClosedLoopScenario", "ClosedLoopStudy", "Scenario", "Study",
-           "book_results", "load_results", "network_predictors", "reproduce"]
+__all__ = ["ALL_STUDIES", "CLOSED_LOOP", "DATA", "PAPER_FIGURES", "SCHEMA", "STUDIES", "ClosedLoopScenario",
+           "ClosedLoopStudy", "Scenario", "Study", "book_results", "load_results", "network_predictors", "reproduce"]
 
 #: Folder of the shipped weights and results (the repository's ``data/``).
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -575,6 +575,9 @@ class ClosedLoopScenario:
         :data:`aobook.baselines.BASELINES`, fitted on open-loop slopes.
     n_sequences : int, optional
         Test sequences, the study's when None.
+    integrator_gains, polc_gains : tuple of float, optional
+        The gains scanned for this scenario, the study's when None (a coarser scan where
+        the WFE is flat near its best gain).
     """
 
     name: str
@@ -587,6 +590,14 @@ class ClosedLoopScenario:
     rotation: float = 0.0
     predictors: tuple = ("LSTM",) + REFERENCE_BASELINES
     n_sequences: int | None = None
+    integrator_gains: tuple | None = None
+    polc_gains: tuple | None = None
+
+    def definition(self):
+        """The scenario as its results entry records it (the gain overrides only where set)."""
+        out = jsonable(dataclasses.asdict(self))
+        return {key: value for key, value in out.items()
+                if not (key in ("integrator_gains", "polc_gains") and value is None)}
 
     def layer_profile(self, r0):
         """The single layer of the test at Fried parameter ``r0`` (m)."""
@@ -684,8 +695,9 @@ def _closed_loop_entry(study, scenario, networks, progress):
         predictors = {"LSTM": networks[_CLOSED_LOOP_NETWORKS[scenario.latency_frames]], **predictors}
     predictors = {name: predictors[name] for name in scenario.predictors}
     controllers, tuning = tuned_controllers(
-        loop, profile, predictors, scenario.latency_frames, integrator_gains=study.integrator_gains,
-        polc_gains=study.polc_gains, n_sequences=study.tune_sequences, n_frames=study.n_frames,
+        loop, profile, predictors, scenario.latency_frames,
+        integrator_gains=scenario.integrator_gains or study.integrator_gains,
+        polc_gains=scenario.polc_gains or study.polc_gains, n_sequences=study.tune_sequences, n_frames=study.n_frames,
         seed=study.tune_seed, start_frame=study.start_frame, progress=progress)
     n_sequences = scenario.n_sequences or study.n_sequences
     scores = score_controllers(loop, profile, controllers, n_sequences, study.n_frames, seed=study.seed,
@@ -694,7 +706,7 @@ def _closed_loop_entry(study, scenario, networks, progress):
     identities = {name: registry.BASELINES[name].identity() for name in baselines}
     if "LSTM" in scenario.predictors:
         identities["LSTM"] = networks[_CLOSED_LOOP_NETWORKS[scenario.latency_frames]].metadata["weights"]
-    return {"definition": jsonable(dataclasses.asdict(scenario)), **scores.summary(), "tuning": jsonable(tuning),
+    return {"definition": scenario.definition(), **scores.summary(), "tuning": jsonable(tuning),
             "identities": jsonable(identities), "model_error": loop.model_error,
             "fits": jsonable({name: p.metadata for name, p in predictors.items() if name != "LSTM"}),
             "wall_time_s": round(time.perf_counter() - t0, 1)}
@@ -724,7 +736,7 @@ def _closed_loop_identities(study, scenario):
 
 
 def _closed_loop_valid(entry, study, scenario):
-    return (entry is not None and entry.get("definition") == jsonable(dataclasses.asdict(scenario))
+    return (entry is not None and entry.get("definition") == scenario.definition()
             and entry.get("identities") == _closed_loop_identities(study, scenario))
 
 
@@ -747,21 +759,29 @@ def _reproduce_closed_loop(study, save, progress, command, scenarios):
     return record
 
 
+#: The coarser gain scans of the scenarios beyond the headline ones (the WFE is flat to
+#: about 1 nm within 0.1 of the best gain in the full scans).
+_COARSE_INTEGRATOR_GAINS = (0.1, 0.2, 0.3, 0.5, 0.7, 0.9, 1.1, 1.3)
+_COARSE_POLC_GAINS = (0.4, 0.7, 1.0)
+
 #: Model errors of the true DM at magnitude 10, latency 1: its response, a lateral shift
 #: (subapertures) and a rotation (deg), one at a time, and the pair of the robustness test.
 _MODEL_ERRORS = (
-    ClosedLoopScenario("DM gain 1.1, shift 0.1", dm_gain=1.1, misregistration=0.1, n_sequences=200),
-    *(ClosedLoopScenario(f"DM gain {g:g}", dm_gain=g, predictors=("LSTM",), n_sequences=200) for g in (0.7, 1.3)),
-    *(ClosedLoopScenario(f"shift {d:g}", misregistration=d, predictors=("LSTM",), n_sequences=200)
-      for d in (0.1, 0.3)),
-    ClosedLoopScenario("rotation 2 deg", rotation=2.0, predictors=("LSTM",), n_sequences=200),
+    ClosedLoopScenario("DM gain 1.1, shift 0.1", dm_gain=1.1, misregistration=0.1, n_sequences=200,
+                       integrator_gains=_COARSE_INTEGRATOR_GAINS, polc_gains=_COARSE_POLC_GAINS),
+    *(ClosedLoopScenario(name, predictors=("LSTM",), n_sequences=200, integrator_gains=_COARSE_INTEGRATOR_GAINS,
+                         polc_gains=_COARSE_POLC_GAINS, **error)
+      for name, error in (("DM gain 0.7", {"dm_gain": 0.7}), ("DM gain 1.3", {"dm_gain": 1.3}),
+                          ("shift 0.1", {"misregistration": 0.1}), ("shift 0.3", {"misregistration": 0.3}),
+                          ("rotation 2 deg", {"rotation": 2.0}))),
 )
 
 
 #: The operator's gain against the guide star: the integrator and POLC alone at two more
 #: magnitudes, a bright and the faintest of the book's sweep, at both latencies.
 _GAIN_SCANS = tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}, no predictor", magnitude=m, latency_frames=k,
-                                       predictors=(), n_sequences=100)
+                                       predictors=(), n_sequences=100, integrator_gains=_COARSE_INTEGRATOR_GAINS,
+                                       polc_gains=_COARSE_POLC_GAINS)
                     for m in (8.0, 14.0) for k in (1, 2))
 
 
@@ -770,11 +790,17 @@ def _closed_loop_study():
 
     return ClosedLoopStudy(
         "closed-loop", "5", r0=0.16, integrator_gains=INTEGRATOR_GAINS, polc_gains=POLC_GAINS,
-        scenarios=tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}", magnitude=m, latency_frames=k,
-                                           n_sequences=None if m == 10 else 500)
-                        for m in (10.0, 6.0, 12.0) for k in (1, 2)) + _MODEL_ERRORS + _GAIN_SCANS,
+        scenarios=tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}", magnitude=m, latency_frames=k)
+                        for k in (1, 2) for m in (10.0,))
+        + tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}", magnitude=m, latency_frames=k, n_sequences=200,
+                                   integrator_gains=_COARSE_INTEGRATOR_GAINS, polc_gains=_COARSE_POLC_GAINS)
+                for m in (6.0, 12.0) for k in (1, 2)) + _MODEL_ERRORS + _GAIN_SCANS,
         quick={"scenarios": ("magnitude 10, latency 1",), "integrator_gains": (0.5, 0.9, 1.3),
                "polc_gains": (0.7, 1.0)})
 
 
-STUDIES[_closed_loop_study().name] = _closed_loop_study()
+#: The closed-loop study, beyond the paper (its section 5 names closed loop as its limit).
+CLOSED_LOOP = _closed_loop_study()
+
+#: Every study ``python -m aobook reproduce`` runs: the paper's (:data:`STUDIES`) and the closed loop.
+ALL_STUDIES = {**STUDIES, CLOSED_LOOP.name: CLOSED_LOOP}

@@ -265,9 +265,12 @@ def test_closed_loop_cli_refuses_bad_input(argv, flag, capsys):
 
 def test_closed_loop_study_quick_run_is_stored_and_reused(tmp_path):
     """The study's quick run writes its entry, and a rerun reuses it without computing."""
-    from aobook.studies import STUDIES, load_results, reproduce
+    from aobook.studies import CLOSED_LOOP, load_results, reproduce
 
-    study = STUDIES["closed-loop"].quick_run()
+    import dataclasses
+
+    study = dataclasses.replace(CLOSED_LOOP.quick_run(), integrator_gains=(0.9, 1.3), polc_gains=(1.0,),
+                                n_sequences=3, n_frames=40, tune_sequences=2, n_fit=12)
     path = tmp_path / "closed-loop.json"
     record = reproduce(study, save=path, progress=False)
     entry = record["scenarios"]["magnitude 10, latency 1"]
