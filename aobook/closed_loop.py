@@ -34,7 +34,7 @@ import torch
 from tqdm import tqdm
 
 from aobook.evaluation import LoopScores, check_protocol
-from aobook.loop import as_system, check_memory, delayed, rad_to_nm, simulate_chunk
+from aobook.loop import _chunk, as_system, check_memory, delayed, rad_to_nm, simulate_chunk
 from aobook.wfs import IdealWFS
 
 __all__ = ["INTEGRATOR_GAINS", "POLC_GAINS", "ClosedLoopAO", "ClosedLoopResult", "close_loop", "effective_gain",
@@ -158,6 +158,7 @@ class ClosedLoopAO:
 
     @property
     def config(self):
+        """The system's configuration."""
         return self.system.config
 
     @property
@@ -333,12 +334,6 @@ def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, l
             bar.update(b)
     bar.close()
     return result
-
-
-def _chunk(value, lo, hi):
-    if value is None or np.ndim(value) == 0:
-        return value
-    return np.asarray(value)[lo:hi]
 
 
 def score_controllers(loop, profile, controllers, n_sequences=1000, n_frames=100, seed=2026, start_frame=30,

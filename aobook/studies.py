@@ -397,7 +397,9 @@ def book_results(study, quick, stored=True):
     """A chapter's results of ``study``: the stored file when it holds, else a run.
 
     The run is the study itself in full mode, and in quick mode :meth:`Study.quick_run`.
-    It goes to a scratch file: a chapter never writes to ``data/``.
+    It goes to a scratch file: a chapter never writes to ``data/``. In full mode the
+    scratch file starts as a copy of the stored one, so that only the scenarios and loops
+    it lacks are computed.
 
     Parameters
     ----------
@@ -415,6 +417,7 @@ def book_results(study, quick, stored=True):
     source : str
         Where the record came from, for the chapter to print.
     """
+    import shutil
     import tempfile
 
     if stored or not quick:
@@ -422,8 +425,13 @@ def book_results(study, quick, stored=True):
         if record is not None:
             return record, f"loaded from data/results/{study.name}.json"
     run = study.quick_run() if quick else study
-    record = reproduce(run, save=Path(tempfile.mkdtemp()) / f"{study.name}.json", progress=False)
-    return record, f"computed here, {run.n_sequences} sequences of {run.n_frames} frames per scenario"
+    save = Path(tempfile.mkdtemp()) / f"{study.name}.json"
+    stored_file = DATA / "results" / f"{study.name}.json"
+    if not quick and stored_file.is_file():      # a scratch copy: only what it lacks is computed
+        shutil.copyfile(stored_file, save)
+    record = reproduce(run, save=save, progress=False)
+    where = "computed here" if quick else f"computed here where data/results/{study.name}.json lacks it"
+    return record, f"{where}, {run.n_sequences} sequences of {run.n_frames} frames per scenario"
 
 
 def _pair(values, reference):
@@ -772,17 +780,17 @@ _MODEL_ERRORS = (
     *(ClosedLoopScenario(name, predictors=("LSTM",), n_sequences=200, integrator_gains=_COARSE_INTEGRATOR_GAINS,
                          polc_gains=_COARSE_POLC_GAINS, **error)
       for name, error in (("DM gain 0.7", {"dm_gain": 0.7}), ("DM gain 1.3", {"dm_gain": 1.3}),
-                          ("shift 0.1", {"misregistration": 0.1}), ("shift 0.3", {"misregistration": 0.3}),
+                          ("shift 0.3", {"misregistration": 0.3}),
                           ("rotation 2 deg", {"rotation": 2.0}))),
 )
 
 
-#: The operator's gain against the guide star: the integrator and POLC alone at two more
-#: magnitudes, a bright and the faintest of the book's sweep, at both latencies.
+#: The operator's gain against the guide star: the integrator and POLC alone at the
+#: faintest magnitude of the book's sweep, at both latencies.
 _GAIN_SCANS = tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}, no predictor", magnitude=m, latency_frames=k,
                                        predictors=(), n_sequences=100, integrator_gains=_COARSE_INTEGRATOR_GAINS,
                                        polc_gains=_COARSE_POLC_GAINS)
-                    for m in (8.0, 14.0) for k in (1, 2))
+                    for m in (14.0,) for k in (1, 2))
 
 
 def _closed_loop_study():
@@ -790,8 +798,9 @@ def _closed_loop_study():
 
     return ClosedLoopStudy(
         "closed-loop", "5", r0=0.16, integrator_gains=INTEGRATOR_GAINS, polc_gains=POLC_GAINS,
-        scenarios=tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}", magnitude=m, latency_frames=k)
-                        for k in (1, 2) for m in (10.0,))
+        scenarios=(ClosedLoopScenario("magnitude 10, latency 1"),
+                   ClosedLoopScenario("magnitude 10, latency 2", latency_frames=2,
+                                      integrator_gains=_COARSE_INTEGRATOR_GAINS, polc_gains=_COARSE_POLC_GAINS))
         + tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}", magnitude=m, latency_frames=k, n_sequences=200,
                                    integrator_gains=_COARSE_INTEGRATOR_GAINS, polc_gains=_COARSE_POLC_GAINS)
                 for m in (6.0, 12.0) for k in (1, 2)) + _MODEL_ERRORS + _GAIN_SCANS,
