@@ -1,4 +1,4 @@
-"""aobook: open-loop SCAO simulation and LSTM wavefront prediction, the helper package of
+"""aobook: open- and closed-loop SCAO simulation and LSTM wavefront prediction, the helper package of
 the aobook textbook (after Liu et al., MNRAS, *Wavefront prediction using artificial
 neural networks for open-loop adaptive optics*).
 
@@ -9,6 +9,8 @@ package: ``base``, the streaming protocol; ``lstm``, ``streaming``, ``linear``,
 ``adaptive``, ``bank``, ``storage``), :mod:`aobook.training`, :mod:`aobook.datasets`,
 :mod:`aobook.baselines` (the registry of the predictors that are not networks and
 their fitting sets), :mod:`aobook.evaluation` (the test protocol),
+:mod:`aobook.controllers` (the closed-loop controllers: the integrator and POLC),
+:mod:`aobook.closed_loop` (the closed loop and its test protocol),
 :mod:`aobook.results` (the results store), :mod:`aobook.comparison` (the paper's values
 beside ours), :mod:`aobook.studies` (the paper's studies as data),
 :mod:`aobook.calibration`, :mod:`aobook.presets` (the ``paper`` system preset against
