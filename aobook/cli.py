@@ -175,24 +175,26 @@ def _calibration(args):
 
 def _reproduce(args):
     from aobook.evaluation import check_protocol
-    from aobook.studies import ALL_STUDIES, reproduce
+    from aobook.studies import all_studies, reproduce
+
+    known = all_studies()
 
     if args.all == (args.study is not None):
-        raise ValueError(f"give one study or --all; studies: {', '.join(ALL_STUDIES)}")
+        raise ValueError(f"give one study or --all; studies: {', '.join(known)}")
     if args.all and args.scenario:
         raise ValueError("--scenario needs one study, not --all")
     if args.scenario:
-        allowed = [s.name for s in ALL_STUDIES[args.study].scenarios] if args.study in ALL_STUDIES else []
+        allowed = [s.name for s in known[args.study].scenarios] if args.study in known else []
         unknown = [name for name in args.scenario if name not in allowed]
         if allowed and unknown:
             raise ValueError(f"--scenario {unknown[0]!r} is not a scenario of {args.study!r}; allowed: "
                              + ", ".join(repr(n) for n in allowed))
-    names = list(ALL_STUDIES) if args.all else [args.study]
-    if not set(names) <= set(ALL_STUDIES):
-        raise ValueError(f"study {args.study!r} unknown; allowed: {', '.join(ALL_STUDIES)}")
+    names = list(known) if args.all else [args.study]
+    if not set(names) <= set(known):
+        raise ValueError(f"study {args.study!r} unknown; allowed: {', '.join(known)}")
     failed = []
     for name in names:
-        study = ALL_STUDIES[name]
+        study = known[name]
         if args.sequences is not None:
             check_protocol(args.sequences, study.n_frames, study.start_frame, study.latency_frames,
                            names=_PROTOCOL_FLAGS)
@@ -358,10 +360,10 @@ class _Values(list):
 
 def _studies_epilog():
     """The studies ``reproduce`` accepts, each with its scenarios and what it scores."""
-    from aobook.studies import ALL_STUDIES
+    from aobook.studies import all_studies
 
     lines = ["studies and their scenarios (--scenario NAME):"]
-    for name, study in ALL_STUDIES.items():
+    for name, study in all_studies().items():
         lines.append(f"  {name} (paper section {study.section}; {', '.join(study.loops())})")
         lines.extend(f"      {scenario.name!r}" for scenario in study.scenarios)
     return "\n".join(lines)

@@ -41,8 +41,8 @@ from aobook.provenance import sha256
 from aobook.results import ResultsFile, jsonable
 from aobook.wfs import n_slopes
 
-__all__ = ["ALL_STUDIES", "CLOSED_LOOP", "DATA", "PAPER_FIGURES", "SCHEMA", "STUDIES", "ClosedLoopScenario",
-           "ClosedLoopStudy", "Scenario", "Study", "book_results", "load_results", "network_predictors", "reproduce"]
+__all__ = ["CLOSED_LOOP", "DATA", "PAPER_FIGURES", "SCHEMA", "STUDIES", "ClosedLoopScenario", "ClosedLoopStudy",
+           "Scenario", "Study", "all_studies", "book_results", "load_results", "network_predictors", "reproduce"]
 
 #: Folder of the shipped weights and results (the repository's ``data/``).
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -811,5 +811,8 @@ def _closed_loop_study():
 #: The closed-loop study, beyond the paper (its section 5 names closed loop as its limit).
 CLOSED_LOOP = _closed_loop_study()
 
-#: Every study ``python -m aobook reproduce`` runs: the paper's (:data:`STUDIES`) and the closed loop.
-ALL_STUDIES = {**STUDIES, CLOSED_LOOP.name: CLOSED_LOOP}
+
+
+def all_studies():
+    """Every study ``python -m aobook reproduce`` runs: the paper's (:data:`STUDIES`), then the closed loop."""
+    return {**STUDIES, CLOSED_LOOP.name: CLOSED_LOOP}
