@@ -26,11 +26,10 @@ each one through the same checks.
 from __future__ import annotations
 
 import abc
-import inspect
 
 import numpy as np
 
-from aobook.predictors.base import StreamingPredictor
+from aobook.predictors.base import StreamingPredictor, checked_batch_size, concrete_subclasses
 
 __all__ = ["POLC", "Integrator", "StreamingController", "check_gain", "controller_classes"]
 
@@ -110,9 +109,7 @@ class StreamingController(abc.ABC):
         """FLOP of one step of one sequence, 2 per multiply-accumulate."""
 
     def _start_batch(self, batch_size):
-        if isinstance(batch_size, bool) or int(batch_size) != batch_size or int(batch_size) < 1:
-            raise ValueError(f"batch_size = {batch_size!r} must be a positive integer")
-        self.batch_size = int(batch_size)
+        self.batch_size = checked_batch_size(batch_size)
         return self.batch_size
 
     def _frame(self, slopes):
@@ -125,13 +122,7 @@ class StreamingController(abc.ABC):
 
 def controller_classes():
     """Every concrete :class:`StreamingController` subclass defined so far, by qualified name."""
-    found, stack = {}, list(StreamingController.__subclasses__())
-    while stack:
-        cls = stack.pop(0)
-        stack.extend(cls.__subclasses__())
-        if not inspect.isabstract(cls):
-            found[f"{cls.__module__}.{cls.__qualname__}"] = cls
-    return found
+    return concrete_subclasses(StreamingController)
 
 
 class Integrator(StreamingController):

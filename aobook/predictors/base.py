@@ -26,7 +26,7 @@ import inspect
 
 import numpy as np
 
-__all__ = ["History", "StreamingPredictor", "predictor_classes"]
+__all__ = ["History", "StreamingPredictor", "checked_batch_size", "concrete_subclasses", "predictor_classes"]
 
 
 class StreamingPredictor(abc.ABC):
@@ -87,9 +87,7 @@ class StreamingPredictor(abc.ABC):
 
     def _start_batch(self, batch_size):
         """Check and set ``batch_size`` (for :meth:`reset`); return it as an int."""
-        if isinstance(batch_size, bool) or int(batch_size) != batch_size or int(batch_size) < 1:
-            raise ValueError(f"batch_size = {batch_size!r} must be a positive integer")
-        self.batch_size = int(batch_size)
+        self.batch_size = checked_batch_size(batch_size)
         return self.batch_size
 
     def _frame(self, slopes, dtype=None):
@@ -109,6 +107,24 @@ class StreamingPredictor(abc.ABC):
         return frame, squeeze
 
 
+def checked_batch_size(batch_size):
+    """``batch_size`` as an int, or a ValueError naming it when it is not a positive integer."""
+    if isinstance(batch_size, bool) or int(batch_size) != batch_size or int(batch_size) < 1:
+        raise ValueError(f"batch_size = {batch_size!r} must be a positive integer")
+    return int(batch_size)
+
+
+def concrete_subclasses(root):
+    """Every concrete subclass of ``root`` defined so far, ``"module.ClassName"`` to the class."""
+    found, stack = {}, list(root.__subclasses__())
+    while stack:
+        cls = stack.pop(0)
+        stack.extend(cls.__subclasses__())
+        if not inspect.isabstract(cls):
+            found[f"{cls.__module__}.{cls.__qualname__}"] = cls
+    return found
+
+
 def predictor_classes():
     """Every concrete :class:`StreamingPredictor` subclass defined so far, by qualified name.
 
@@ -117,13 +133,7 @@ def predictor_classes():
     dict of str to type
         ``"module.ClassName"`` to the class, in definition order.
     """
-    found, stack = {}, list(StreamingPredictor.__subclasses__())
-    while stack:
-        cls = stack.pop(0)
-        stack.extend(cls.__subclasses__())
-        if not inspect.isabstract(cls):
-            found[f"{cls.__module__}.{cls.__qualname__}"] = cls
-    return found
+    return concrete_subclasses(StreamingPredictor)
 
 
 class History:
