@@ -101,7 +101,7 @@ def _train(args):
 
     import numpy as np
 
-    from aobook.config import SystemConfig
+    from aobook.config import system_config
     from aobook.datasets import (
         SIMULATOR_VERSION,
         TrainingSetSpec,
@@ -112,7 +112,8 @@ def _train(args):
     from aobook.predictors import LSTMPredictor, save_predictor
     from aobook.training import TrainingRegime, train
 
-    config = SystemConfig(magnitude=args.magnitude, noise=not args.noise_free, threshold=args.threshold)
+    changes = {} if args.threshold is None else {"threshold": args.threshold}
+    config = system_config(args.system, magnitude=args.magnitude, noise=not args.noise_free, **changes)
     spec = TrainingSetSpec(n_sequences=args.sequences, seed=args.seed)
     regime = TrainingRegime.preset(args.regime)
     overrides = {key: getattr(args, key) for key in ("epochs", "batch_size", "loss_on", "lr_patience")
@@ -194,7 +195,14 @@ def _reproduce(args):
         raise ValueError(f"study {args.study!r} unknown; allowed: {', '.join(known)}")
     failed = []
     for name in names:
-        study = known[name]
+        try:
+            study = known[name].on(args.system)
+        except ValueError as err:
+            if not args.all:
+                raise
+            print(f"{name}: not run: {err}", file=sys.stderr)
+            failed.append(name)
+            continue
         if args.sequences is not None:
             check_protocol(args.sequences, study.n_frames, study.start_frame, study.latency_frames,
                            names=_PROTOCOL_FLAGS)
@@ -224,14 +232,14 @@ def _evaluate(args):
     import time
 
     from aobook.atmosphere import single_layer
-    from aobook.config import SystemConfig
+    from aobook.config import system_config
     from aobook.evaluation import check_protocol, score_predictors
     from aobook.baselines import reference_predictors
     from aobook.predictors import load_predictor
     from aobook.provenance import git_commit, sha256, write_json
     from aobook.wfs import n_slopes
 
-    config = SystemConfig(magnitude=args.magnitude)
+    config = system_config(args.system, magnitude=args.magnitude)
     model, meta = load_predictor(args.weights, expected={"n_slopes": n_slopes(config)})
     latency = model.latency_frames
     check_protocol(args.sequences, args.frames, args.discard, latency, names=_PROTOCOL_FLAGS)
@@ -253,7 +261,8 @@ def _evaluate(args):
     print(f"sigma_pred / sigma_BW: {sigma_pred / sigma_bw:.3f}")
     record = {"weights": str(args.weights), "weights_sha256": sha256(args.weights),
               "weights_regime": meta.get("regime", {}).get("name"),
-              "magnitude": args.magnitude, "wind_speed": args.wind_speed, "wind_direction": args.wind_direction,
+              "system": args.system, "magnitude": args.magnitude, "wind_speed": args.wind_speed,
+              "wind_direction": args.wind_direction,
               "seed": args.seed, **summary,
               "fits": {name: p.metadata for name, p in predictors.items() if name != "predictive"},
               "wall_time_s": round(time.perf_counter() - t0, 1),
@@ -405,7 +414,10 @@ def _build_parser(argv=()):
     tr = sub.add_parser("train", help="train an LSTM predictor and save its weights")
     tr.add_argument("--magnitude", type=float, default=10.0, help="guide-star magnitude of the training set (10)")
     tr.add_argument("--noise-free", action="store_true", help="train without WFS noise")
-    tr.add_argument("--threshold", type=float, default=0.1, help="TCoG threshold (0.1)")
+    tr.add_argument("--system", default="default", choices=_system_names(),
+                    help="the system the training slopes are simulated with: default or paper (default)")
+    tr.add_argument("--threshold", type=float, default=None,
+                    help="TCoG threshold instead of the system's (0.1 in the default system, 0 in paper)")
     tr.add_argument("--sequences", type=int, default=100_000,
                     help="training sequences before the reversal augmentation (100000, the paper's)")
     tr.add_argument("--regime", default="wind",
@@ -476,6 +488,9 @@ def _build_parser(argv=()):
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     rp.add_argument("study", nargs="?", default=None, help="study name (listed below)")
     rp.add_argument("--all", action="store_true", help="every study")
+    rp.add_argument("--system", default="default", choices=_system_names(),
+                    help="the system: default, or paper (its networks data/weights/paper-NAME.pt, its "
+                         "results data/results/paper/STUDY.json) (default)")
     rp.add_argument("--sequences", type=int, default=None,
                     help="test sequences per scenario instead of the study's (recorded)")
     rp.add_argument("--scenario", action="append", default=None,
@@ -512,6 +527,8 @@ def _build_parser(argv=()):
     cl.set_defaults(func=_closed_loop)
     ev = sub.add_parser("evaluate", help="WFE of the predictive loop with saved weights")
     ev.add_argument("--weights", default="data/weights/mag10.pt", help="weights file")
+    ev.add_argument("--system", default="default", choices=_system_names(),
+                    help="the system of the test: default or paper; give weights trained on it (default)")
     ev.add_argument("--magnitude", type=float, default=10.0, help="guide-star magnitude (10)")
     ev.add_argument("--wind-speed", type=float, default=15.0, help="wind speed in m/s (15)")
     ev.add_argument("--wind-direction", type=float, default=0.0, help="wind direction in deg (0)")

@@ -32,7 +32,7 @@ from aobook.atmosphere import eso35_profile, four_layer_profile, single_layer, w
 from aobook import baselines as registry
 from aobook.baselines import REFERENCE_BASELINES, FittingData
 from aobook.comparison import PaperValue
-from aobook.config import SystemConfig
+from aobook.config import SYSTEMS, SystemConfig, system_config
 from aobook.evaluation import check_protocol, score_predictors
 from aobook.loop import OpenLoopAO
 from aobook.metrics import standard_error
@@ -154,6 +154,11 @@ class Study:
     quick : dict
         What the book's quick mode changes (:meth:`quick_run`): any of the fields
         above, and ``"scenarios"`` as a tuple of names.
+    system : str
+        The named system of :data:`aobook.config.SYSTEMS` the study is run on:
+        ``"default"`` (the paper's Table 1) or ``"paper"`` (:meth:`SystemConfig.paper
+        <aobook.config.SystemConfig.paper>`), whose networks are the weights named
+        ``SYSTEM-NAME.pt`` and whose results go to ``data/results/SYSTEM/`` (:meth:`on`).
     """
 
     name: str
@@ -172,8 +177,12 @@ class Study:
     n_fit: int = 600
     slope_errors: bool = False
     quick: dict = field(default_factory=dict)
+    system: str = "default"
 
     def __post_init__(self):
+        if self.system not in SYSTEMS:
+            raise ValueError(f"system = {self.system!r} is unknown; allowed: "
+                             + ", ".join(repr(n) for n in SYSTEMS))
         unknown = [name for name in self.baselines if name not in registry.BASELINES]
         if unknown:
             raise ValueError(f"baselines = {self.baselines!r}: {unknown[0]!r} unknown; registered: "
@@ -182,14 +191,31 @@ class Study:
         if len(set(names)) != len(names):
             raise ValueError(f"study {self.name!r}: scenario names must be unique, got {names}")
 
+    def on(self, system):
+        """The same study run on the named ``system`` (:data:`aobook.config.SYSTEMS`)."""
+        return dataclasses.replace(self, system=system)
+
     def config(self, scenario):
         """The :class:`~aobook.config.SystemConfig` a scenario is tested with."""
         magnitude = self.magnitude if scenario.magnitude is None else scenario.magnitude
-        return SystemConfig(magnitude=magnitude, noise=scenario.noise)
+        return system_config(self.system, magnitude=magnitude, noise=scenario.noise)
 
     def to_dict(self):
-        """The whole definition as a JSON-serialisable dictionary."""
-        return jsonable(dataclasses.asdict(self))
+        """The whole definition as a JSON-serialisable dictionary.
+
+        ``system`` is left out on the default system, so that the stored results, which
+        are matched on this definition, hold as they were written before it existed.
+        """
+        out = jsonable(dataclasses.asdict(self))
+        if self.system == "default":
+            del out["system"]
+        return out
+
+    @property
+    def results_path(self):
+        """The study's results file: ``data/results/STUDY.json``, or ``data/results/SYSTEM/STUDY.json``."""
+        folder = DATA / "results" if self.system == "default" else DATA / "results" / self.system
+        return folder / f"{self.name}.json"
 
     def protocol(self):
         """What every loop of a results file shares: the definition without its loops and scenarios.
@@ -212,8 +238,13 @@ class Study:
         return tuple(self.predictors) + tuple(self.baselines)
 
     def weights_paths(self):
-        """Weights file of each network predictor (``data/weights/NAME.pt``)."""
-        return {name: DATA / "weights" / f"{name.split(' x')[0]}.pt" for name in self.predictors}
+        """Weights file of each network predictor: ``data/weights/NAME.pt``, ``SYSTEM-NAME.pt`` off the default system.
+
+        A network is trained on the system it is tested on (``python -m aobook train
+        --system SYSTEM``), so that its input has the noise and response it learnt.
+        """
+        prefix = "" if self.system == "default" else f"{self.system}-"
+        return {name: DATA / "weights" / f"{prefix}{name.split(' x')[0]}.pt" for name in self.predictors}
 
     def quick_run(self):
         """The smaller study the book's quick mode runs.
@@ -323,9 +354,9 @@ def network_predictors(study):
     if missing:
         raise ValueError(f"study {study.name!r} needs weights that are not in data/weights/: "
                          + ", ".join(f"{name} ({path.name})" for name, path in missing.items())
-                         + "; train them with python -m aobook train (see README.md)")
+                         + f"; train them with python -m aobook train --system {study.system} (see README.md)")
     out, identities = {}, {}
-    slopes = n_slopes(SystemConfig(magnitude=study.magnitude))
+    slopes = n_slopes(study.config(study.scenarios[0]))
     for name, path in study.weights_paths().items():
         weights = {"path": path.relative_to(DATA.parent).as_posix() if path.is_relative_to(DATA.parent)
                    else str(path), "sha256": sha256(path)}
@@ -352,7 +383,7 @@ def _loops_and_identities(study):
 
 
 def _store(study, path=None):
-    path = Path(path) if path is not None else DATA / "results" / f"{study.name}.json"
+    path = Path(path) if path is not None else study.results_path
     return ResultsFile(path, match={"schema": SCHEMA, "protocol": study.protocol()}, entries="scenarios")
 
 
@@ -420,18 +451,19 @@ def book_results(study, quick, stored=True):
     import shutil
     import tempfile
 
+    stored_file = study.results_path
+    where = stored_file.relative_to(DATA.parent).as_posix()
     if stored or not quick:
         record = load_results(study)
         if record is not None:
-            return record, f"loaded from data/results/{study.name}.json"
+            return record, f"loaded from {where}"
     run = study.quick_run() if quick else study
-    save = Path(tempfile.mkdtemp()) / f"{study.name}.json"
-    stored_file = DATA / "results" / f"{study.name}.json"
+    save = Path(tempfile.mkdtemp()) / stored_file.name
     if not quick and stored_file.is_file():      # a scratch copy: only what it lacks is computed
         shutil.copyfile(stored_file, save)
     record = reproduce(run, save=save, progress=False)
-    where = "computed here" if quick else f"computed here where data/results/{study.name}.json lacks it"
-    return record, f"{where}, {run.n_sequences} sequences of {run.n_frames} frames per scenario"
+    how = "computed here" if quick else f"computed here where {where} lacks it"
+    return record, f"{how}, {run.n_sequences} sequences of {run.n_frames} frames per scenario"
 
 
 def _pair(values, reference):
@@ -659,6 +691,23 @@ class ClosedLoopStudy:
     def loops(self):
         """Every controller some scenario runs."""
         return tuple(dict.fromkeys(name for s in self.scenarios for name in s.loops()))
+
+    #: The named system the study runs on: the default one only, since the true DM of a
+    #: model error is built from Gaussian influence functions
+    #: (:meth:`aobook.dm.DeformableMirror.misregistered`).
+    system = "default"
+
+    def on(self, system):
+        """This study, which runs on the default system only: any other is refused."""
+        if system != self.system:
+            raise ValueError(f"system = {system!r}: the closed-loop study runs on the default system only "
+                             f"(its misregistered DM has Gaussian influence functions)")
+        return self
+
+    @property
+    def results_path(self):
+        """The study's results file, ``data/results/closed-loop.json``."""
+        return DATA / "results" / f"{self.name}.json"
 
     def config(self, scenario):
         """The system of a scenario (the controllers' model is calibrated on it)."""

@@ -1,8 +1,10 @@
 """The ``paper`` system preset: the default system is untouched, the preset's WFS is as noisy
 as the physics says, and ``simulate --system paper`` is one flag away."""
 
+import dataclasses
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +14,9 @@ from aobook.config import ADDED_FIELDS, PAPER_PRESET, SystemConfig, config_hash,
 from aobook.dm import DeformableMirror
 from aobook.loop import OpenLoopAO
 from aobook.wfs import ShackHartmann, pupil_photons, wfs_snr
+
+#: The repository's data folder.
+SHIPPED = Path(__file__).resolve().parents[1] / "data"
 
 #: The 19 fields the default system serialised to before the preset existed.
 ORIGINAL_FIELDS = {"telescope_diameter", "central_obscuration", "n_subaps_across", "n_pix_subap", "n_det_pix",
@@ -137,3 +142,49 @@ def test_the_factor_table_resumes_and_names_an_unknown_variant(tmp_path, monkeyp
     assert again["variants"] == json.loads(save.read_text())["variants"] == record["variants"]
     with pytest.raises(ValueError, match="variant 'preset, gain 0.6' is unknown; allowed: 'default system'"):
         presets.measure_variants(save, variants=["preset, gain 0.6"], n_sequences=2, n_frames=31, progress=False)
+
+
+def test_a_study_runs_on_the_preset_with_its_own_networks_and_results(tmp_path, monkeypatch):
+    from aobook import baselines, studies
+    from aobook.predictors import load_predictor, save_predictor
+
+    study = studies.STUDIES["training-regime"]
+    assert "system" not in study.to_dict() and study.on("default") == study    # the stored files still match
+    paper = study.on("paper")
+    assert paper.to_dict()["system"] == "paper" and paper.protocol() != study.protocol()
+    assert paper.config(paper.scenarios[0]) == SystemConfig.paper(magnitude=10.0)
+    assert paper.weights_paths() == {"mag10": studies.DATA / "weights" / "paper-mag10.pt"}
+    assert paper.results_path == studies.DATA / "results" / "paper" / "training-regime.json"
+    with pytest.raises(ValueError, match="system = 'soapy' is unknown"):
+        study.on("soapy")
+    with pytest.raises(ValueError, match="default system only"):
+        studies.CLOSED_LOOP.on("paper")
+    # a tiny run on the preset: the network named paper-mag10.pt in its data folder, its file under results/paper
+    monkeypatch.setenv("AOBOOK_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "weights").mkdir()
+    monkeypatch.setattr(studies, "DATA", tmp_path)
+    tiny = dataclasses.replace(paper, n_sequences=2, n_frames=16, n_fit=12, baselines=baselines.REFERENCE_BASELINES)
+    with pytest.raises(ValueError, match=r"mag10 \(paper-mag10.pt\).*--system paper"):
+        studies.reproduce(tiny, progress=False)
+    model, meta = load_predictor(SHIPPED / "weights" / "mag10.pt")
+    for name in ("paper-mag10.pt", "mag10.pt"):
+        save_predictor(tmp_path / "weights" / name, model, meta)
+    record = studies.reproduce(tiny, progress=False)
+    assert (tmp_path / "results" / "paper" / "training-regime.json").is_file()
+    assert record["study"]["system"] == "paper"
+    entry = record["scenarios"]["15 m/s, 0 deg"]
+    assert entry["identities"]["mag10"]["weights"]["path"].endswith("paper-mag10.pt")
+    default = studies.reproduce(dataclasses.replace(tiny, system="default"), progress=False,
+                                save=tmp_path / "default.json")["scenarios"]["15 m/s, 0 deg"]
+    zero = {name: e["loops"]["zero-delay"]["mean_nm"] for name, e in (("paper", entry), ("default", default))}
+    assert zero["paper"] > 1.3 * zero["default"]     # the preset's noisier centroids and fewer modes
+
+
+def test_train_simulates_its_slopes_on_the_named_system(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("AOBOOK_CACHE", str(tmp_path / "cache"))
+    for argv, threshold in ((["--system", "paper"], 0.0), (["--system", "paper", "--threshold", "0.02"], 0.02)):
+        out = tmp_path / f"net-{threshold}.pt"
+        assert cli.main(["train", *argv, "--sequences", "4", "--epochs", "1", "--hidden", "4", "3",
+                         "--out", str(out)]) == 0
+        system = json.loads(out.with_suffix(".json").read_text())["config"]["system"]
+        assert system == SystemConfig.paper(threshold=threshold).to_dict()
