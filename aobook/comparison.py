@@ -69,7 +69,7 @@ def paper_mean(study, scenario, loop):
     return None
 
 
-def paper_comparison(study, record):
+def paper_comparison(study, record, missing="raise"):
     """Each of the paper's values of ``study`` beside ours, from a results record.
 
     Parameters
@@ -77,18 +77,25 @@ def paper_comparison(study, record):
     study : aobook.studies.Study
     record : dict
         Its results (:func:`aobook.studies.load_results` or :func:`aobook.studies.reproduce`).
+    missing : {"raise", "none"}
+        What a value whose scenario or loop the record lacks gives: an error, or
+        ``ours = None`` (a record that covers part of a study, such as a run on the
+        ``paper`` system preset).
 
     Returns
     -------
     list of dict
-        ``quantity``, ``paper`` and ``ours`` (nm) and ``kind``, in the order of
+        ``quantity``, ``paper`` and ``ours`` (nm, or None) and ``kind``, in the order of
         ``study.paper``.
 
     Raises
     ------
     ValueError
-        When the record lacks a scenario or loop a value needs, naming it.
+        When the record lacks a scenario or loop a value needs, naming it (with
+        ``missing="raise"``), or for another ``missing``.
     """
+    if missing not in ("raise", "none"):
+        raise ValueError(f"missing = {missing!r}; allowed: 'raise', 'none'")
     scenarios = record["scenarios"]
 
     def loop(scenario_name, loop_name):
@@ -100,17 +107,23 @@ def paper_comparison(study, record):
             raise ValueError(f"results of {study.name!r}, scenario {scenario_name!r}, lack loop {loop_name!r}")
         return loops[loop_name]
 
+    def value(entry):
+        if entry.statistic == "mean":
+            return float(loop(entry.scenario or study.scenarios[0].name, entry.loop)["mean_nm"])
+        sweep = [s for s in study.scenarios
+                 if s.noise and s.magnitude is not None and s.magnitude <= entry.up_to_magnitude]
+        values = np.array([loop(s.name, entry.loop)["sigma_nm"] for s in sweep])
+        reduce = {"sigma max": np.max, "sigma min": np.min, "sigma mean": np.mean,
+                  "sigma std": lambda v: np.std(v, ddof=1)}[entry.statistic]
+        return float(reduce(values))
+
     rows = []
     for entry in study.paper:
-        if entry.statistic == "mean":
-            ours = loop(entry.scenario or study.scenarios[0].name, entry.loop)["mean_nm"]
-        else:
-            sweep = [s for s in study.scenarios
-                     if s.noise and s.magnitude is not None and s.magnitude <= entry.up_to_magnitude]
-            values = np.array([loop(s.name, entry.loop)["sigma_nm"] for s in sweep])
-            reduce = {"sigma max": np.max, "sigma min": np.min, "sigma mean": np.mean,
-                      "sigma std": lambda v: np.std(v, ddof=1)}[entry.statistic]
-            ours = float(reduce(values))
-        rows.append({"quantity": entry.quantity, "paper": float(entry.value), "ours": float(ours),
-                     "kind": entry.kind})
+        try:
+            ours = value(entry)
+        except ValueError:
+            if missing == "raise":
+                raise
+            ours = None
+        rows.append({"quantity": entry.quantity, "paper": float(entry.value), "ours": ours, "kind": entry.kind})
     return rows

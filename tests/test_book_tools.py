@@ -103,6 +103,21 @@ def test_check_rejects_captions_that_yaml_reads_differently(tmp_path):
     assert [p.split(":")[0:2] for p in problems] == [["book/ch.md", "8"], ["book/ch.md", "13"]]
 
 
+def test_check_finds_a_code_cell_that_ends_with_a_blank_line(tmp_path):
+    (tmp_path / "book").mkdir()
+    (tmp_path / "book" / "index.md").write_text("# Index\n")
+    (tmp_path / "book" / "ch.md").write_text(
+        "```{code-cell} ipython3\nx = 1\n\ny = 2\n```\n\nText.\n\n"   # a blank line inside is fine
+        "```{code-cell} ipython3\nx = 3\n\n```\n\n```python\nnot a cell\n\n```\n")
+    saved = myst_project.ROOT
+    try:
+        myst_project.set_root(tmp_path)
+        problems = myst_project.check(project([{"file": "book/index.md"}, {"file": "book/ch.md"}]))
+    finally:
+        myst_project.set_root(saved)
+    assert len(problems) == 1 and problems[0].startswith("book/ch.md:11: a code cell ends with a blank line")
+
+
 @pytest.fixture(scope="module")
 def conf(tmp_path_factory):
     """The generated conf.py, imported as a module."""

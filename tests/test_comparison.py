@@ -36,6 +36,11 @@ def test_statistics_run_over_the_noisy_magnitudes_up_to_ten_and_name_what_is_mis
     del record["scenarios"]["magnitude 10"]
     with pytest.raises(ValueError, match="'magnitude 10'"):
         paper_comparison(snr, record)
+    partial = {r["quantity"]: r["ours"] for r in paper_comparison(snr, record, missing="none")}
+    assert partial["zero-delay at magnitude 10"] is None and partial["mag10 sigma_pred max"] is None
+    assert partial["zero-delay at magnitude 6"] == 141.0          # what the record holds is still read
+    with pytest.raises(ValueError, match="missing = 'skip'"):
+        paper_comparison(snr, record, missing="skip")
 
 
 def test_a_value_of_an_unknown_statistic_or_kind_is_refused():

@@ -105,6 +105,30 @@ def check(project):
     for f in files:
         if (ROOT / f).is_file():
             problems.extend(lint_cell_options(ROOT / f))
+            problems.extend(lint_cell_ends(ROOT / f))
+    return problems
+
+
+def lint_cell_ends(path):
+    """Code cells whose last line before the closing fence is blank.
+
+    jupytext drops the blank lines that end a code cell, mystmd keeps them, so the two
+    read different sources and Jupyter Book 2's execution cache, keyed on the source,
+    matches no stored execution of such a cell.
+    """
+    problems = []
+    lines = Path(path).read_text(encoding="utf-8").splitlines()
+    rel = Path(path).resolve().relative_to(ROOT).as_posix()
+    fence = None
+    for i, line in enumerate(lines):
+        if fence is None:
+            opening = _CODE_CELL.match(line)
+            fence = opening.group(1) if opening else None
+        elif line.strip() == fence:
+            if not lines[i - 1].strip():
+                problems.append(f"{rel}:{i}: a code cell ends with a blank line before its closing fence "
+                                "(jupytext and mystmd read it differently, so no cached execution matches it)")
+            fence = None
     return problems
 
 
