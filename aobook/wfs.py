@@ -38,6 +38,7 @@ __all__ = [
     "noll_to_nm",
     "pupil_mask",
     "pupil_photons",
+    "slope_noise_covariance",
     "subaperture_illumination",
     "thresholded_cog",
     "wfs_snr",
@@ -94,6 +95,41 @@ def subaperture_illumination(config):
 def n_slopes(config):
     """Slopes per frame of the system's WFS: x and y of each active subaperture (72 by default)."""
     return 2 * int((subaperture_illumination(config) >= config.min_illumination).sum())
+
+
+def slope_noise_covariance(config, phase, seed=0, device="cpu"):
+    """The covariance of the slopes' measurement noise, from the sensor model (arcsec^2).
+
+    The same phase frames are measured by the system's WFS and by its noise-free twin
+    (``noise=False``); the difference is the noise each frame adds, photon and read noise
+    as the centroider (threshold included) turns them into slope errors. Its covariance
+    over the frames is what a Kalman filter's measurement model needs.
+
+    Parameters
+    ----------
+    config : aobook.config.SystemConfig
+        The system (magnitude, threshold, noise).
+    phase : numpy.ndarray, shape (..., n_pupil, n_pupil)
+        Phase frames in rad at 500 nm, at least two (e.g. from
+        :func:`aobook.atmosphere.phase_frames`).
+    seed : int
+        Seed of the noise.
+    device : str
+        Device of the WFS.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_slopes, n_slopes)
+        Zero for the noise-free WFS.
+    """
+    phase = np.asarray(phase)
+    n_frames = int(np.prod(phase.shape[:-2]))
+    if n_frames < 2:
+        raise ValueError(f"phase holds {n_frames} frame(s); the noise covariance needs at least 2")
+    noisy = ShackHartmann(config, device=device).measure(phase, seed=seed).reshape(n_frames, -1)
+    clean = ShackHartmann(config.replace(noise=False), device=device).measure(phase).reshape(n_frames, -1)
+    error = (noisy - clean).astype(np.float64)
+    return np.cov(error, rowvar=False)
 
 
 def pupil_photons(config):

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from aobook.predictors import (AdaptivePredictor, IteratedPredictor, LinearPredictor, LSTMPredictor, PredictorBank,
-                               StreamingLSTM, predict_sequences, predictor_classes)
+from aobook.predictors import (AdaptivePredictor, IteratedPredictor, KalmanPredictor, LinearPredictor, LSTMPredictor,
+                               PredictorBank, StreamingLSTM, predict_sequences, predictor_classes)
 
 N_SLOPES = 8
 
@@ -21,6 +21,17 @@ def _lstm(latency_frames=1):
     return StreamingLSTM(LSTMPredictor(hidden=(6, 5), n_slopes=N_SLOPES, latency_frames=latency_frames, seed=3))
 
 
+def _kalman(latency_frames=1, n_modes=None):
+    """A Kalman predictor identified on AR(1) slopes (coefficient 0.9) behind white noise."""
+    rng = np.random.default_rng(8)
+    slopes = np.zeros((6, 60, N_SLOPES))
+    for t in range(1, 60):
+        slopes[:, t] = 0.9 * slopes[:, t - 1] + 0.02 * rng.standard_normal((6, N_SLOPES)) * np.arange(1, N_SLOPES + 1)
+    noise = 1e-4 * np.eye(N_SLOPES)
+    return KalmanPredictor.fit(slopes + 0.01 * rng.standard_normal(slopes.shape), noise,
+                               latency_frames=latency_frames, n_modes=n_modes)
+
+
 #: One or more small instances of every predictor class, at each horizon it supports.
 BUILDERS = {
     "aobook.predictors.linear.LinearPredictor": [lambda: _linear(3, 0), lambda: _linear(2, 1, latency_frames=2)],
@@ -31,6 +42,7 @@ BUILDERS = {
         lambda: PredictorBank({"a": _linear(2, 2), "b": _linear(2, 3)}, weighting="soft"),      # one fused product
         lambda: PredictorBank({"a": _linear(1, 4), "b": _linear(3, 5)}, weighting="best")],     # members stepped
     "aobook.predictors.streaming.StreamingLSTM": [_lstm, lambda: _lstm(latency_frames=2)],
+    "aobook.predictors.kalman.KalmanPredictor": [_kalman, lambda: _kalman(latency_frames=2, n_modes=5)],
     "aobook.predictors.streaming.IteratedPredictor": [lambda: IteratedPredictor(_lstm(), n_steps=2),
                                                       lambda: IteratedPredictor(_linear(2, 6), n_steps=3)],
 }

@@ -18,6 +18,9 @@ One module per concept:
   on the running sequence itself (forgetting-factor least squares), with no training set.
 - :mod:`aobook.predictors.bank`: :class:`PredictorBank`, filters combined by their
   recent errors, and :func:`wind_sectors`, the grid of the wind bank.
+- :mod:`aobook.predictors.kalman`: :class:`KalmanPredictor`, a Kalman filter on one
+  AR(2) model per Karhunen-Loeve mode of the slopes, identified from telemetry, its
+  measurement noise from the sensor model (the open-loop half of LQG).
 - :mod:`aobook.predictors.storage`: :func:`save_predictor` and :func:`load_predictor`,
   weights with JSON metadata, written atomically and checked on load.
 
@@ -29,6 +32,7 @@ by :mod:`aobook.baselines`. Every name below is importable from
 from aobook.predictors.adaptive import AdaptivePredictor
 from aobook.predictors.bank import PredictorBank, wind_sectors
 from aobook.predictors.base import History, StreamingPredictor, predictor_classes
+from aobook.predictors.kalman import KalmanPredictor
 from aobook.predictors.linear import LinearPredictor
 from aobook.predictors.lstm import (
     FlopRow,
@@ -47,6 +51,7 @@ __all__ = [
     "FlopRow",
     "History",
     "IteratedPredictor",
+    "KalmanPredictor",
     "LSTMPredictor",
     "LinearPredictor",
     "PredictorBank",

@@ -1,0 +1,119 @@
+"""The modal Kalman predictor against the theory of the Kalman filter, and the sensor model's noise."""
+
+import numpy as np
+import pytest
+
+from aobook.atmosphere import phase_frames, single_layer
+from aobook.config import SystemConfig
+from aobook.predictors import KalmanPredictor, predict_sequences
+from aobook.predictors.kalman import ar2_from_autocovariance
+from aobook.wfs import slope_noise_covariance
+
+#: Three AR(2) modes: (phi1, phi2, q), each stationary, of clearly different variances.
+MODES = ((1.6, -0.7, 1.0), (1.2, -0.5, 0.25), (0.5, 0.2, 0.04))
+
+
+def _autocovariance(phi1, phi2, q):
+    g0 = q * (1 - phi2) / ((1 + phi2) * ((1 - phi2) ** 2 - phi1 ** 2))
+    g1 = phi1 * g0 / (1 - phi2)
+    return g0, g1, phi1 * g1 + phi2 * g0
+
+
+def _ar2_slopes(n_sequences, n_frames, noise_std, seed):
+    """Slopes that are three AR(2) modes mixed by a fixed rotation, plus white noise; and the clean slopes."""
+    rng = np.random.default_rng(seed)
+    burn = 200
+    a = np.zeros((n_sequences, n_frames + burn, len(MODES)))
+    for t in range(2, n_frames + burn):
+        for m, (phi1, phi2, q) in enumerate(MODES):
+            a[:, t, m] = phi1 * a[:, t - 1, m] + phi2 * a[:, t - 2, m] + np.sqrt(q) * rng.standard_normal(n_sequences)
+    rotation, _ = np.linalg.qr(np.random.default_rng(99).standard_normal((len(MODES), len(MODES))))
+    clean = a[:, burn:] @ rotation.T
+    return clean + noise_std * rng.standard_normal(clean.shape), clean
+
+
+def test_yule_walker_inverts_the_ar2_autocovariance_exactly():
+    for phi1, phi2, q in MODES:
+        assert np.allclose(ar2_from_autocovariance(*_autocovariance(phi1, phi2, q)), (phi1, phi2, q), atol=1e-12)
+    with pytest.raises(ValueError, match="g0"):
+        ar2_from_autocovariance(-1.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("latency", [1, 2])
+def test_the_prediction_error_is_the_riccati_equations(latency):
+    """Theory check. On three AR(2) modes behind white noise of a known variance, the fit
+    recovers each mode's coefficients (within 0.02, about 4 standard errors on 160,000
+    frames), and the streaming filter's error in predicting the noise-free slopes L frames
+    ahead, after its transient, is the steady-state Riccati solution: e1^T P e1 with P the
+    one-step prior covariance for L = 1, and e1^T (A P A^T + Q) e1 for L = 2, summed over
+    the modes, within 4% (the error's sampling spread is about 1%). It is below three
+    quarters of persistence's (the measured slopes L frames old)."""
+    noise_std = 0.5
+    slopes, _ = _ar2_slopes(400, 400, noise_std, seed=1)
+    kalman = KalmanPredictor.fit(slopes, noise_std ** 2 * np.eye(3), latency_frames=latency)
+    fitted = sorted(zip(kalman.phi1, kalman.phi2), reverse=True)
+    for (phi1, phi2), (true1, true2, _) in zip(fitted, sorted(MODES, reverse=True)):
+        assert phi1 == pytest.approx(true1, abs=0.02) and phi2 == pytest.approx(true2, abs=0.02)
+    test, clean = _ar2_slopes(200, 300, noise_std, seed=2)
+    predicted = predict_sequences(kalman, test).astype(np.float64)     # predicted[:, t] is made at t - L
+    start = 100                                                # past the filter's transient
+    mse = float(np.mean(np.sum((predicted[:, start:] - clean[:, start:]) ** 2, axis=-1)))
+    _, prior = _steady_prior(kalman)
+    if latency == 1:
+        theory = float(np.sum(prior[:, 0, 0]))
+    else:
+        two = kalman._a @ prior @ kalman._a.transpose(0, 2, 1)
+        theory = float(np.sum(two[:, 0, 0] + kalman.q))
+    assert np.allclose(kalman.steady_prediction_variance, prior[:, 0, 0], rtol=1e-6)
+    assert mse == pytest.approx(theory, rel=0.04)
+    persistence = float(np.mean(np.sum((test[:, start - latency:-latency] - clean[:, start:]) ** 2, axis=-1)))
+    assert mse < 0.75 * persistence
+
+
+def _steady_prior(kalman):
+    """The one-step prior covariance of each mode at the steady state (the Riccati fixed point)."""
+    from aobook.predictors.kalman import kalman_gains
+
+    g0, g1, _ = _autocovariance(kalman.phi1, kalman.phi2, kalman.q)
+    prior = np.stack([np.stack([g0, g1], -1), np.stack([g1, g0], -1)], -2)
+    gains, predicted = kalman_gains(kalman.phi1, kalman.phi2, kalman.q, kalman.r, prior, 2000)
+    return gains[-1], predicted[-1]
+
+
+def test_the_steady_state_gain_balances_the_model_and_the_noise():
+    """Theory check. Without noise the filter trusts the measurement (gain 1 on the
+    current coefficient, to 1e-9) and its one-step error is the driving variance q; with
+    more noise the gain falls."""
+    slopes, _ = _ar2_slopes(50, 400, 0.0, seed=3)
+    exact = KalmanPredictor.fit(slopes, np.zeros((3, 3)))
+    gain, prior = _steady_prior(exact)
+    assert np.allclose(gain[:, 0], 1.0, atol=1e-9) and np.allclose(prior[:, 0, 0], exact.q, rtol=1e-9)
+    gains = [_steady_prior(KalmanPredictor.fit(_ar2_slopes(50, 400, s, seed=3)[0], s ** 2 * np.eye(3)))[0][:, 0]
+             for s in (0.2, 1.0)]
+    assert np.all(gains[1] < gains[0])
+
+
+def test_bad_input_is_refused_by_name():
+    slopes, _ = _ar2_slopes(4, 20, 0.1, seed=4)
+    with pytest.raises(ValueError, match="noise_covariance has shape"):
+        KalmanPredictor.fit(slopes, np.eye(2))
+    with pytest.raises(ValueError, match="n_modes = 4"):
+        KalmanPredictor.fit(slopes, np.eye(3), n_modes=4)
+    with pytest.raises(ValueError, match="n_frames >= 3"):
+        KalmanPredictor.fit(slopes[:, :2], np.eye(3))
+    with pytest.raises(ValueError, match="latency_frames"):
+        KalmanPredictor.fit(slopes, np.eye(3), latency_frames=0)
+
+
+def test_the_sensor_models_noise_covariance():
+    """The noise-free WFS adds none; at magnitude 10 the noise is about 20 mas per slope
+    on the default system (threshold 0.1) and grows towards fainter stars."""
+    config = SystemConfig(magnitude=10.0)
+    phase = phase_frames(single_layer(), config, 1, 64, seed=5)
+    assert np.all(slope_noise_covariance(config.replace(noise=False), phase) == 0)
+    noise = {m: slope_noise_covariance(config.replace(magnitude=m), phase, seed=6) for m in (8.0, 10.0, 12.0)}
+    rms_mas = {m: 1e3 * float(np.sqrt(np.mean(np.diag(c)))) for m, c in noise.items()}
+    assert rms_mas[8.0] < rms_mas[10.0] < rms_mas[12.0]
+    assert 12.0 < rms_mas[10.0] < 30.0
+    with pytest.raises(ValueError, match="at least 2"):
+        slope_noise_covariance(config, phase[0, :1])
