@@ -12,10 +12,17 @@ the periodic screen without a seam. A run
 longer than the screen side repeats the turbulence; the screen is sized so that this
 does not happen within a sequence unless ``max_screen_size`` forbids it.
 
+Boiling (``LayerProfile.boiling``, ``boiling_time``) adds an autoregressive change of
+every Fourier mode in the frame moving with the wind that keeps the von Karman
+statistics exact (Srinath et al. 2015, :class:`BoilingScreens`); the screen is then
+evolved and sampled frame by frame, shifted by a Fourier phase factor, one inverse FFT
+of the whole periodic screen per frame.
+
 References
 ----------
 Lane, Glindemann & Dainty (1992), Waves in Random Media 2, 209.
 Noll (1976), JOSA 66, 207.
+Srinath, Poyneer, Rudy & Ammons (2015), Opt. Express 23, 33335.
 """
 
 from __future__ import annotations
@@ -35,8 +42,10 @@ from aobook._parallel import map_chunks
 from aobook.config import check_positive, check_range
 
 __all__ = [
+    "BoilingScreens",
     "LayerProfile",
     "PeriodicScreens",
+    "boiling_coefficient",
     "eso35_profile",
     "four_layer_profile",
     "phase_frames",
@@ -195,6 +204,65 @@ def _subharmonic_grid(n, pixel_scale, levels=3):
     return np.array(freqs), np.array(cells), subharmonic
 
 
+def _half_spectrum_scale(n, pixel_scale, r0, L0, subharmonics):
+    """Standard deviation of the FFT part's half spectrum, as a real inverse FFT reads it.
+
+    phi(x) = Re sum_k c_k exp(2 pi i k.x), c = (a + i b) amp, is the inverse FFT (times
+    n^2) of the Hermitian h(k) = (c(k) + conj c(-k)) / 2. On the half spectrum that a
+    real inverse FFT reads, h(k) = (a + i b) amp n^2 / sqrt(2) has the same statistics;
+    the columns kx = 0 and n/2 hold pairs (k, -k) themselves and are made Hermitian
+    explicitly (:func:`_draw_half_spectrum`), with amplitude amp n^2.
+
+    Returns
+    -------
+    scale : numpy.ndarray, shape (n, n // 2 + 1)
+        Multiplies a unit complex Gaussian (rad, times n^2); zero at f = 0 and, with
+        ``subharmonics``, on the 3 x 3 lowest FFT cells, which go to the analytic part.
+    self_paired : list of int
+        The columns that hold both k and -k.
+    """
+    df = 1.0 / (n * pixel_scale)
+    amp = np.sqrt(_fft_psd(n, pixel_scale, r0, L0)) * df
+    if subharmonics:  # the 3 x 3 lowest FFT cells go to the analytic part
+        amp[np.ix_([-1, 0, 1], [-1, 0, 1])] = 0.0
+    half = n // 2 + 1
+    scale = n**2 * amp[:, :half] / math.sqrt(2.0)
+    self_paired = [0] + ([n // 2] if n % 2 == 0 else [])
+    scale[:, self_paired] *= math.sqrt(2.0)
+    return scale, self_paired
+
+
+def _draw_half_spectrum(generator, scale, self_paired):
+    """Complex Gaussian amplitudes times ``scale`` (torch, (n, half)), Hermitian in the self-paired columns."""
+    h = torch.view_as_complex(torch.randn((scale.shape[0], scale.shape[1], 2), generator=generator)) * scale
+    return _hermitian(h, self_paired)
+
+
+def _hermitian(h, self_paired):
+    """Half spectra ``h`` (..., n, half) made Hermitian, in place, in the columns that hold both k and -k."""
+    n = h.shape[-2]
+    minus_k = torch.from_numpy((-np.arange(n)) % n)
+    for col in self_paired:
+        h[..., :, col] = 0.5 * (h[..., :, col] + h[..., minus_k, col].conj())
+    return h
+
+
+def _plane_wave_amplitudes(n, pixel_scale, r0, L0, subharmonics):
+    """Frequencies (cycles/m, (k, 2)) and amplitudes (rad, (k,)) of the analytic low-frequency part."""
+    if not subharmonics:
+        return np.zeros((0, 2)), np.zeros(0)
+    freqs, cells, subharmonic = _subharmonic_grid(n, pixel_scale)
+    psd = np.where(subharmonic, _cell_psd(freqs[:, 0], freqs[:, 1], cells, r0, L0),
+                   von_karman_psd(np.hypot(freqs[:, 0], freqs[:, 1]), r0, L0))
+    return freqs, np.sqrt(psd) * cells
+
+
+def _draw_plane_waves(generator, sh_amp):
+    """Complex Gaussian amplitudes (rad) of the plane waves, ``(a + i b) sh_amp``."""
+    ab = torch.randn((len(sh_amp), 2), generator=generator, dtype=torch.float64).numpy()
+    return (ab[:, 0] + 1j * ab[:, 1]) * sh_amp
+
+
 class PeriodicScreens:
     """A batch of von Karman screens that can be sampled at any sub-pixel offset.
 
@@ -237,32 +305,14 @@ class PeriodicScreens:
         check_positive("pixel_scale", pixel_scale, "m")
         self.n = n = int(n)
         self.pixel_scale = float(pixel_scale)
-        df = 1.0 / (n * self.pixel_scale)
-        amp = np.sqrt(_fft_psd(n, self.pixel_scale, r0, L0)) * df
-        if subharmonics:  # the 3 x 3 lowest FFT cells go to the analytic part
-            amp[np.ix_([-1, 0, 1], [-1, 0, 1])] = 0.0
-        # phi(x) = Re sum_k c_k exp(2 pi i k.x), c = (a + i b) amp, is the inverse FFT (times
-        # n^2) of the Hermitian h(k) = (c(k) + conj c(-k)) / 2. On the half spectrum that a
-        # real inverse FFT reads, h(k) = (a + i b) amp n^2 / sqrt(2) has the same
-        # statistics; the columns kx = 0 and n/2 hold pairs (k, -k) themselves and are
-        # made Hermitian explicitly, with amplitude amp n^2.
-        half = n // 2 + 1
-        scale = n**2 * amp[:, :half] / math.sqrt(2.0)
-        self_paired = [0] + ([n // 2] if n % 2 == 0 else [])
-        scale[:, self_paired] *= math.sqrt(2.0)
+        scale, self_paired = _half_spectrum_scale(n, self.pixel_scale, r0, L0, subharmonics)
+        half = scale.shape[1]
         # cardinal B-spline coefficients of the periodic part, for sub-pixel sampling: the
         # spectrum divided by the B-spline's (real and even, so still Hermitian)
         prefilter = _spline_prefilter(n)
         spline_scale = torch.from_numpy((scale / (prefilter[:, None] * prefilter[None, :half]))
                                         .astype(np.float32))
-        minus_k = torch.from_numpy((-np.arange(n)) % n)
-        if subharmonics:
-            freqs, cells, subharmonic = _subharmonic_grid(n, self.pixel_scale)
-            psd = np.where(subharmonic, _cell_psd(freqs[:, 0], freqs[:, 1], cells, r0, L0),
-                           von_karman_psd(np.hypot(freqs[:, 0], freqs[:, 1]), r0, L0))
-            sh_amp = np.sqrt(psd) * cells
-        else:
-            freqs, sh_amp = np.zeros((0, 2)), np.zeros(0)
+        freqs, sh_amp = _plane_wave_amplitudes(n, self.pixel_scale, r0, L0, subharmonics)
         self.sh_freqs = freqs
         self.seeds = rng.integers(0, 2**63, size=n_screens)
         self._spline = np.empty((n_screens, n, n), np.float32)
@@ -271,13 +321,10 @@ class PeriodicScreens:
         def make(start, stop):
             for i in range(start, stop):
                 generator = torch.Generator().manual_seed(int(self.seeds[i]))
-                h = torch.view_as_complex(torch.randn((n, half, 2), generator=generator)) * spline_scale
-                for col in self_paired:
-                    h[:, col] = 0.5 * (h[:, col] + h[minus_k, col].conj())
+                h = _draw_half_spectrum(generator, spline_scale, self_paired)
                 self._spline[i] = torch.fft.irfft2(h, s=(n, n)).numpy()
                 if len(freqs):
-                    ab = torch.randn((len(freqs), 2), generator=generator, dtype=torch.float64).numpy()
-                    self.sh_coeffs[i] = (ab[:, 0] + 1j * ab[:, 1]) * sh_amp
+                    self.sh_coeffs[i] = _draw_plane_waves(generator, sh_amp)
 
         map_chunks(make, n_screens, 1)
         # the plane waves on the grid of their distinct fx and fy (separable sampling)
@@ -394,6 +441,217 @@ class PeriodicScreens:
         return torch.from_numpy(np.concatenate([np.cos(phase), np.sin(phase)], axis=1).astype(np.float32))
 
 
+def boiling_coefficient(f, frame_rate, L0, alpha=1.0, boiling_time=None):
+    """Per-frame autoregressive coefficient of a Fourier mode of a boiling layer.
+
+    ``alpha(f) = alpha exp(-(|f| L0)^(2/3) / (frame_rate boiling_time))``: a constant
+    ``alpha`` per frame for every mode, times a mode-dependent decay whose time constant
+    ``tau(f) = boiling_time (|f| L0)^(-2/3)`` follows the Kolmogorov eddy turnover time
+    (``tau ~ l^(2/3)`` for eddies of size ``l = 1 / |f|``): the outer-scale mode
+    (``|f| = 1 / L0``) decorrelates in ``boiling_time``, smaller eddies faster.
+
+    Parameters
+    ----------
+    f : array_like
+        Spatial frequency in cycles per m.
+    frame_rate : float
+        Frames per second (Hz); a frame lasts ``1 / frame_rate`` s.
+    L0 : float
+        Outer scale in m.
+    alpha : float, optional
+        Constant part, per frame, in (0, 1] (1: none).
+    boiling_time : float, optional
+        Decorrelation time of the outer-scale mode in s (> 0); None: no mode-dependent part.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``alpha(f)`` in (0, 1]; 1 everywhere is frozen flow.
+    """
+    check_range("alpha", alpha, 0.0, 1.0, low_inclusive=False)
+    check_positive("frame_rate", frame_rate, "Hz")
+    check_positive("L0", L0, "m")
+    f = np.abs(np.asarray(f, dtype=float))
+    if boiling_time is None:
+        return np.full_like(f, float(alpha))
+    check_positive("boiling_time", boiling_time, "s")
+    return alpha * np.exp(-(f * L0) ** (2.0 / 3.0) / (frame_rate * boiling_time))
+
+
+class BoilingScreens:
+    """A batch of von Karman screens that boil: frozen flow plus an autoregressive change of each mode.
+
+    In the frame that moves with the wind every Fourier mode of the screen follows
+    ``psi_(t+1)(k) = alpha(k) psi_t(k) + sqrt(1 - alpha(k)^2) xi_t(k)`` (Srinath et al.
+    2015), with ``xi_t`` a fresh draw of the von Karman amplitudes, Hermitian, so that
+    the screen stays real and its statistics stay exactly those of the first frame at
+    every frame; ``alpha(k)`` is :func:`boiling_coefficient`. The pupil sees the screen
+    at the wind's displacement, applied as the Fourier phase factor ``exp(2 pi i
+    k.x0 / n)``, exact for the periodic FFT part: in the ground frame the mode evolves as
+    ``phi_(t+1)(k) = alpha(k) exp(-2 pi i k.v dt) phi_t(k) + sqrt(1 - alpha^2) xi'_t(k)``,
+    with ``xi'_t`` the innovation turned by a phase, which has the same law.
+
+    The low-frequency part (the plane waves of :class:`PeriodicScreens`) evolves by the
+    same recursion, each complex amplitude with ``alpha`` at its own frequency and a
+    fresh draw of its own amplitude, and is evaluated analytically at the displaced
+    window, so that its shift is exact too.
+
+    Each screen draws from its own ``torch.Generator`` seeded from ``rng`` exactly as
+    :class:`PeriodicScreens` does, and the first frame takes the same random numbers:
+    with the same ``rng`` the first screen is the frozen-flow one, less its Nyquist row
+    and column (n even), which a shift by a fraction of a pixel cannot keep real. The
+    innovations come next from the same generator, one frame at a time; with
+    ``alpha(k) = 1`` everywhere none is drawn and the screen is pure frozen flow.
+
+    Parameters
+    ----------
+    n_screens : int
+        Number of independent screens.
+    n : int
+        Side of the periodic grid in pixels.
+    pixel_scale : float
+        Pixel size in m.
+    r0, L0 : float
+        Fried parameter (m, at 500 nm) and outer scale (m) of each screen.
+    rng : numpy.random.Generator
+        Source of the screens' seeds.
+    frame_rate : float
+        Frames per second (Hz), the time step of :meth:`step`.
+    alpha, boiling_time : float, optional
+        The boiling rate, per frame in (0, 1], and the outer-scale mode's boiling time
+        in s (:func:`boiling_coefficient`); 1 and None are frozen flow.
+    subharmonics : bool, optional
+        Add the subharmonic low-frequency part (default True).
+
+    Attributes
+    ----------
+    seeds : numpy.ndarray of int64, shape (n_screens,)
+        Seed of each screen's ``torch.Generator``.
+    spectrum : torch.Tensor of complex64, shape (n_screens, n, n // 2 + 1)
+        The present half spectrum of each periodic part in the frame moving with the wind
+        (rad, times n^2, as ``torch.fft.irfft2`` reads it).
+    sh_coeffs : numpy.ndarray of complex, shape (n_screens, k)
+        The present complex amplitudes (rad) of the plane waves at ``sh_freqs`` (cycles/m, (k, 2)).
+    alpha_grid : numpy.ndarray, shape (n, n // 2 + 1)
+        ``alpha(k)`` at the frequencies of ``spectrum``; ``alpha_sh`` (k,) at ``sh_freqs``.
+    frozen : bool
+        ``alpha(k) = 1`` everywhere: :meth:`step` draws nothing and changes nothing.
+
+    References
+    ----------
+    Srinath, Poyneer, Rudy & Ammons (2015), Opt. Express 23, 33335.
+    """
+
+    def __init__(self, n_screens, n, pixel_scale, r0, L0, rng, frame_rate, alpha=1.0, boiling_time=None,
+                 subharmonics=True):
+        check_positive("r0", r0, "m")
+        check_positive("pixel_scale", pixel_scale, "m")
+        self.n = n = int(n)
+        self.pixel_scale = float(pixel_scale)
+        scale, self._self_paired = _half_spectrum_scale(n, self.pixel_scale, r0, L0, subharmonics)
+        if n % 2 == 0:   # the Nyquist row and column: no real form of a sub-pixel shift
+            scale[n // 2, :] = 0.0
+            scale[:, n // 2] = 0.0
+        self._scale = torch.from_numpy(scale.astype(np.float32))
+        self.sh_freqs, self._sh_amp = _plane_wave_amplitudes(n, self.pixel_scale, r0, L0, subharmonics)
+        ky = scipy.fft.fftfreq(n, self.pixel_scale)
+        kx = np.abs(ky[:scale.shape[1]])
+        self.alpha_grid = boiling_coefficient(np.hypot(kx[None, :], ky[:, None]), frame_rate, L0, alpha,
+                                              boiling_time)
+        self.alpha_sh = boiling_coefficient(np.hypot(*self.sh_freqs.T), frame_rate, L0, alpha, boiling_time)
+        self.frozen = bool(np.all(self.alpha_grid == 1.0) and np.all(self.alpha_sh == 1.0))
+        self._alpha = torch.from_numpy(self.alpha_grid.astype(np.float32))
+        self._beta = torch.from_numpy(np.sqrt(1.0 - self.alpha_grid**2).astype(np.float32))
+        self._beta_sh = np.sqrt(1.0 - self.alpha_sh**2)
+        self.seeds = rng.integers(0, 2**63, size=n_screens)
+        self._generators = [torch.Generator().manual_seed(int(s)) for s in self.seeds]
+        self.spectrum = torch.empty((n_screens, n, scale.shape[1]), dtype=torch.complex64)
+        self.sh_coeffs = np.zeros((n_screens, len(self.sh_freqs)), complex)
+        # the index of each plane wave on the grid of the distinct fx and fy (separable windows)
+        self._sh_fx, self._sh_ix = np.unique(self.sh_freqs[:, 0], return_inverse=True)
+        self._sh_fy, self._sh_iy = np.unique(self.sh_freqs[:, 1], return_inverse=True)
+
+        def first(start, stop):
+            for i in range(start, stop):
+                self.spectrum[i] = _draw_half_spectrum(self._generators[i], self._scale, self._self_paired)
+                if len(self.sh_freqs):
+                    self.sh_coeffs[i] = _draw_plane_waves(self._generators[i], self._sh_amp)
+
+        map_chunks(first, n_screens, 1)
+
+    @property
+    def _chunk(self):
+        """Screens per internal batch: about 2^16 modes, in cache."""
+        return max(1, min(_CHUNK_WINDOWS, 2**16 // self._scale.numel()))
+
+    def step(self):
+        """Advance every screen by one frame in the frame moving with the wind (nothing when frozen)."""
+        if self.frozen:
+            return
+
+        def advance(start, stop):
+            # each screen's innovations from its own generator, in the order of the first frame's draws
+            noise = torch.empty((stop - start,) + tuple(self._scale.shape) + (2,))
+            xi_sh = np.empty((stop - start, len(self.sh_freqs)), complex)
+            for j, i in enumerate(range(start, stop)):
+                torch.randn(noise.shape[1:], generator=self._generators[i], out=noise[j])
+                if len(self.sh_freqs):
+                    xi_sh[j] = _draw_plane_waves(self._generators[i], self._sh_amp)
+            xi = _hermitian(torch.view_as_complex(noise) * self._scale, self._self_paired)
+            part = slice(start, stop)
+            # psi_(t+1) = alpha psi_t + sqrt(1 - alpha^2) xi_t
+            self.spectrum[part] = self._alpha * self.spectrum[part] + self._beta * xi
+            self.sh_coeffs[part] = self.alpha_sh * self.sh_coeffs[part] + self._beta_sh * xi_sh
+
+        map_chunks(advance, len(self.seeds), self._chunk)
+
+    def sample(self, x0, y0, n_out):
+        """Every screen's ``n_out x n_out`` window at sub-pixel positions, at the present frame.
+
+        Parameters
+        ----------
+        x0, y0 : array_like of float, shape (n_screens,)
+            Position of each window's first pixel in pixels (any real value; wraps).
+        n_out : int
+            Window side in pixels, at most ``n``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_screens, n_out, n_out), float32
+            Phase in rad at 500 nm; axis 1 is y, axis 2 is x.
+        """
+        n, ps = self.n, self.pixel_scale
+        if not 1 <= n_out <= n:
+            raise ValueError(f"n_out = {n_out} must be in [1, n = {n}]")
+        x0 = np.asarray(x0, dtype=float)
+        y0 = np.asarray(y0, dtype=float)
+        out = np.empty((len(self.seeds), n_out, n_out), np.float32)
+        kx = np.arange(self.spectrum.shape[2])
+        ky = np.round(scipy.fft.fftfreq(n) * n)
+        coords = np.arange(n_out) * ps
+        e_y = torch.from_numpy(np.exp(2j * np.pi * self._sh_fy[None, :] * coords[:, None]).astype(np.complex64))
+        e_x = torch.from_numpy(np.exp(2j * np.pi * self._sh_fx[:, None] * coords[None, :]).astype(np.complex64))
+
+        def windows(start, stop):
+            part = slice(start, stop)
+            # s(x + x0) has the spectrum h(k) exp(2 pi i k.x0 / n); the phases modulo 1 cycle in float64
+            shift_x = torch.from_numpy(np.exp(2j * np.pi * ((np.outer(x0[part], kx) / n) % 1.0)).astype(np.complex64))
+            shift_y = torch.from_numpy(np.exp(2j * np.pi * ((np.outer(y0[part], ky) / n) % 1.0)).astype(np.complex64))
+            h = self.spectrum[part] * shift_y[:, :, None] * shift_x[:, None, :]
+            window = torch.fft.irfft2(h, s=(n, n))[:, :n_out, :n_out]
+            if len(self.sh_freqs):
+                # Re sum_k c_k exp(2 pi i (fx (x + x0) + fy (y + y0))) = Re[E_y G E_x], G on the fx, fy grid
+                c = self.sh_coeffs[part] * np.exp(2j * np.pi * ps * (np.outer(x0[part], self.sh_freqs[:, 0])
+                                                                      + np.outer(y0[part], self.sh_freqs[:, 1])))
+                grid = np.zeros((stop - start, len(self._sh_fy), len(self._sh_fx)), np.complex64)
+                grid[:, self._sh_iy, self._sh_ix] = c
+                window = window + (e_y @ torch.from_numpy(grid) @ e_x).real
+            out[part] = window.numpy()
+
+        map_chunks(windows, len(self.seeds), self._chunk)
+        return out
+
+
 #: Degree of the B-spline that interpolates the periodic screens (odd).
 _SPLINE_DEGREE = 5
 
@@ -476,6 +734,17 @@ class LayerProfile:
         Direction each layer moves towards, in degrees (0 = +x, 90 = +y).
     altitudes : tuple of float, optional
         Layer altitudes in m (informative for an on-axis NGS).
+    boiling : float or tuple of float, optional
+        Boiling rate of each layer (a single value for every layer): the autoregressive
+        coefficient ``alpha`` per frame, in (0, 1], of every Fourier mode in the frame
+        moving with the wind (:class:`BoilingScreens`); 1 is frozen flow on the evolving
+        screen. While ``boiling`` and ``boiling_time`` are both None (the default),
+        :func:`phase_frames` makes frozen flow with :class:`PeriodicScreens`, the same
+        phase on the same seed as before boiling existed.
+    boiling_time : float or tuple of float, optional
+        Boiling time of each layer's outer-scale mode in s (> 0), the mode-dependent part
+        of :func:`boiling_coefficient` (smaller eddies boil faster, as ``|f|^(-2/3)``); with
+        ``boiling`` too, the coefficients multiply.
     """
 
     r0: float = 0.16
@@ -484,6 +753,8 @@ class LayerProfile:
     wind_speeds: tuple = (15.0,)
     wind_directions: tuple = (0.0,)
     altitudes: tuple = (0.0,)
+    boiling: tuple | None = None
+    boiling_time: tuple | None = None
 
     def __post_init__(self):
         check_positive("r0", self.r0, "m")
@@ -504,6 +775,17 @@ class LayerProfile:
             check_range(f"wind_speeds[{i}]", v, 0.0, 1e3, unit="m/s")
         for i, d in enumerate(self.wind_directions):
             check_range(f"wind_directions[{i}]", d, -1e6, 1e6, unit="deg")
+        for name, high, unit in (("boiling", 1.0, ""), ("boiling_time", math.inf, "s")):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            values = np.atleast_1d(np.asarray(value, dtype=object))
+            if len(values) not in (1, n):
+                raise ValueError(f"{name} has {len(values)} entries but fractions has {n}; "
+                                 "give one value, or one per layer")
+            values = tuple(check_range(f"{name}[{i}]", v, 0.0, high, low_inclusive=False, unit=unit)
+                           for i, v in enumerate(np.broadcast_to(values, (n,))))
+            object.__setattr__(self, name, values)
 
     @property
     def n_layers(self):
@@ -514,15 +796,20 @@ class LayerProfile:
         """Fried parameter of each layer, ``r0 * fraction^(-3/5)``, in m."""
         return self.r0 * np.asarray(self.fractions) ** (-3.0 / 5.0)
 
+    @property
+    def boils(self):
+        """Whether any layer boils (``boiling`` or ``boiling_time`` set)."""
+        return self.boiling is not None or self.boiling_time is not None
+
     def effective_wind_speed(self):
         """The ``V_5/3`` wind, ``(sum f_i v_i^(5/3))^(3/5)``, in m/s."""
         f, v = np.asarray(self.fractions), np.asarray(self.wind_speeds)
         return float(np.sum(f * v ** (5.0 / 3.0)) ** (3.0 / 5.0))
 
 
-def single_layer(r0=0.16, L0=25.0, wind_speed=15.0, wind_direction=0.0):
-    """One frozen-flow ground layer (the paper's training atmosphere)."""
-    return LayerProfile(r0, L0, (1.0,), (wind_speed,), (wind_direction,), (0.0,))
+def single_layer(r0=0.16, L0=25.0, wind_speed=15.0, wind_direction=0.0, boiling=None):
+    """One frozen-flow ground layer (the paper's training atmosphere); ``boiling`` as for :class:`LayerProfile`."""
+    return LayerProfile(r0, L0, (1.0,), (wind_speed,), (wind_direction,), (0.0,), boiling=boiling)
 
 
 def four_layer_profile(same_direction=False, r0=0.157, L0=25.0):
@@ -612,12 +899,15 @@ def _broadcast_wind(value, default, n_sequences, n_frames, n_layers, name):
 
 def phase_frames(profile, config, n_sequences, n_frames, seed=None, wind_speed=None,
                  wind_direction=None, max_screen_size=2048):
-    """Frozen-flow phase over the pupil grid for a batch of sequences.
+    """Frozen-flow (or boiling) phase over the pupil grid for a batch of sequences.
 
     Each sequence gets independent screens, one per layer, translated by
     ``wind_speed / frame_rate`` per frame along ``wind_direction``. With a per-frame wind,
     each layer moves on from where it is: the displacement is the running sum of the
-    per-frame steps.
+    per-frame steps. A profile that boils (``profile.boiling`` or ``boiling_time``) gets
+    a :class:`BoilingScreens` per layer instead, the same size and seeded the same way,
+    whose modes also evolve from frame to frame; one whose boiling is None is frozen flow
+    with :class:`PeriodicScreens` exactly as it always was.
 
     Parameters
     ----------
@@ -675,10 +965,27 @@ def phase_frames(profile, config, n_sequences, n_frames, seed=None, wind_speed=N
     for layer, layer_r0 in enumerate(profile.layer_r0()):
         n_screen = scipy.fft.next_fast_len(int(max(2 * n_pupil, n_pupil + 4 + math.ceil(extent[layer]))))
         n_screen = min(n_screen, max_screen_size)
-        screens = PeriodicScreens(n_sequences, n_screen, pixel_scale, layer_r0, profile.L0, rng)
+        if profile.boils:
+            alpha = 1.0 if profile.boiling is None else profile.boiling[layer]
+            boiling_time = None if profile.boiling_time is None else profile.boiling_time[layer]
+            screens = BoilingScreens(n_sequences, n_screen, pixel_scale, layer_r0, profile.L0, rng, frame_rate,
+                                     alpha, boiling_time)
+        else:
+            screens = PeriodicScreens(n_sequences, n_screen, pixel_scale, layer_r0, profile.L0, rng)
         start = rng.uniform(0, n_screen, size=(n_sequences, 2))
         # the pupil sees the screen at x - displacement: the layer moves along +direction
-        x0 = (start[:, None, 0] - dx[:, :, layer]).ravel()
-        y0 = (start[:, None, 1] - dy[:, :, layer]).ravel()
-        screens.sample(seq_index, x0, y0, n_pupil, out=out.reshape(-1, n_pupil, n_pupil), add=layer > 0)
+        x0 = start[:, None, 0] - dx[:, :, layer]
+        y0 = start[:, None, 1] - dy[:, :, layer]
+        if profile.boils:
+            for t in range(n_frames):
+                if t:
+                    screens.step()
+                window = screens.sample(x0[:, t], y0[:, t], n_pupil)
+                if layer:
+                    out[:, t] += window
+                else:
+                    out[:, t] = window
+        else:
+            screens.sample(seq_index, x0.ravel(), y0.ravel(), n_pupil, out=out.reshape(-1, n_pupil, n_pupil),
+                           add=layer > 0)
     return out

@@ -11,7 +11,6 @@ poke (``python -m aobook calibration``; the ``reproduction`` chapter).
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 from tqdm import tqdm
@@ -68,7 +67,7 @@ def calibration_comparison(save, pokes=(20.0, 1.0), n_sequences=200, command="",
     definition = {"scenarios": [list(pair) for pair in CALIBRATION_SCENARIOS], "pokes": [float(p) for p in pokes],
                   "n_sequences": int(n_sequences),
                   "studies": {name: {**STUDIES[name].protocol(), "predictors": list(STUDIES[name].predictors),
-                                     "scenarios": [dataclasses.asdict(s) for s in STUDIES[name].scenarios
+                                     "scenarios": [s.definition() for s in STUDIES[name].scenarios
                                                    if (name, s.name) in CALIBRATION_SCENARIOS]}
                               for name, _ in CALIBRATION_SCENARIOS}}
     store = ResultsFile(save, match={"definition": definition, "weights": identity}, entries="runs")

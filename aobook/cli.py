@@ -72,9 +72,10 @@ def _simulate(args):
     config = system_config(args.system, magnitude=args.magnitude, frame_rate=args.frame_rate,
                            noise=not args.noise_free)
     profile = single_layer(r0=args.r0, L0=args.L0, wind_speed=args.wind_speed,
-                           wind_direction=args.wind_direction)
-    print(f"aobook simulate: {args.system} system, magnitude {args.magnitude:g}, wind {args.wind_speed:g} m/s, "
-          f"r0 {args.r0:g} m, {args.sequences} sequences of {args.frames} frames, seed {args.seed}; "
+                           wind_direction=args.wind_direction, boiling=args.boiling)
+    boiling = "" if args.boiling is None else f", boiling {args.boiling:g} per frame"
+    print(f"aobook simulate: {args.system} system, magnitude {args.magnitude:g}, wind {args.wind_speed:g} m/s"
+          f"{boiling}, r0 {args.r0:g} m, {args.sequences} sequences of {args.frames} frames, seed {args.seed}; "
           f"means over frames {args.discard} to {args.frames - 1}", flush=True)
     result = simulate(config, profile, args.sequences, args.frames, seed=args.seed, latencies=(0, 1, 2))
     start = args.discard
@@ -396,6 +397,9 @@ def _build_parser(argv=()):
     sim.add_argument("--magnitude", type=float, default=10.0, help="guide-star magnitude (10)")
     sim.add_argument("--wind-speed", type=float, default=15.0, help="wind speed in m/s (15)")
     sim.add_argument("--wind-direction", type=float, default=0.0, help="wind direction in deg (0)")
+    sim.add_argument("--boiling", type=float, default=None,
+                     help="boiling rate: the per-frame autoregressive coefficient in (0, 1] of every Fourier "
+                          "mode of the layer (aobook.atmosphere.BoilingScreens); default frozen flow")
     sim.add_argument("--r0", type=float, default=0.16, help="Fried parameter in m at 500 nm (0.16)")
     sim.add_argument("--L0", type=float, default=25.0, help="outer scale in m (25)")
     sim.add_argument("--frame-rate", type=float, default=150.0, help="frame rate in Hz (150)")

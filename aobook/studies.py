@@ -81,6 +81,9 @@ class Scenario:
         Guide-star magnitude of this scenario's test; the study's when None.
     noise : bool
         ``False`` tests with the noise-free WFS (no photon and no read noise).
+    boiling : float, optional
+        Boiling rate of every layer, the per-frame autoregressive coefficient in (0, 1]
+        of each Fourier mode (:class:`~aobook.atmosphere.LayerProfile`); None: frozen flow.
     """
 
     name: str
@@ -93,9 +96,23 @@ class Scenario:
     profile_seed: int = 35
     magnitude: float | None = None
     noise: bool = True
+    boiling: float | None = None
+
+    def definition(self):
+        """The scenario as its results entry records it: ``boiling`` only where set.
+
+        The entries stored before ``boiling`` existed thus still match.
+        """
+        out = jsonable(dataclasses.asdict(self))
+        return {key: value for key, value in out.items() if not (key == "boiling" and value is None)}
 
     def layer_profile(self, r0):
         """The :class:`~aobook.atmosphere.LayerProfile` of this scenario at Fried parameter ``r0`` (m)."""
+        profile = self._frozen_profile(r0)
+        return profile if self.boiling is None else dataclasses.replace(profile, boiling=self.boiling)
+
+    def _frozen_profile(self, r0):
+        """The profile's layers and winds, before any boiling."""
         if self.profile == "single":
             return single_layer(r0=r0, wind_speed=self.wind_speed, wind_direction=self.wind_direction)
         if self.profile == "four-layer":
@@ -204,9 +221,11 @@ class Study:
         """The whole definition as a JSON-serialisable dictionary.
 
         ``system`` is left out on the default system, so that the stored results, which
-        are matched on this definition, hold as they were written before it existed.
+        are matched on this definition, hold as they were written before it existed; each
+        scenario is its :meth:`Scenario.definition`.
         """
         out = jsonable(dataclasses.asdict(self))
+        out["scenarios"] = [scenario.definition() for scenario in self.scenarios]
         if self.system == "default":
             del out["system"]
         return out
@@ -389,7 +408,7 @@ def _store(study, path=None):
 
 def _valid_loops(entry, scenario, identities):
     """The loops of a stored scenario ``entry`` that still hold for ``scenario`` and these identities."""
-    if entry is None or entry.get("definition") != jsonable(dataclasses.asdict(scenario)):
+    if entry is None or entry.get("definition") != scenario.definition():
         return set()
     stored = entry.get("identities", {})
     return set(_REFERENCE_LOOPS) | {name for name, identity in identities.items()
@@ -571,7 +590,7 @@ def reproduce(study, save=None, progress=True, command="", scenarios=None):
                                   latency_frames=study.latency_frames, progress=progress, wind_speed=speed,
                                   wind_direction=direction, slope_errors=study.slope_errors)
         new = {
-            "definition": jsonable(dataclasses.asdict(scenario)), **scores.summary(),
+            "definition": scenario.definition(), **scores.summary(),
             "identities": jsonable({name: identities[name] for name in loops}),
             "fits": jsonable({name: predictor.metadata for name, predictor in fitted.items()}),
             "wind_speed_per_frame": None if speed is None else speed[0].tolist(),
