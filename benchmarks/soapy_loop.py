@@ -1,13 +1,18 @@
-"""Soapy 0.15.0's own AO loop against aobook's on the same system, at two calibrations.
+"""Soapy 0.15.0's own AO loop against aobook's on the same system: two calibrations, and the paper preset.
 
 Run with the main venv's python from the repository root::
 
-    python benchmarks/soapy_loop.py
+    python benchmarks/soapy_loop.py [--part pokes|preset]
 
-It writes ``data/results/soapy-loop.json`` (atomically, after every part, so an
-interrupted run resumes) and prints a table. The scenario is the guide-star study's
+It writes ``data/results/soapy-loop.json`` (atomically, after every run, so an
+interrupted run resumes) and prints a table. Each part is stored with its own definition,
+commit and command, and resumed only when its definition is unchanged: ``pokes`` at the
+top level of the file, ``preset`` under its key ``"preset"``; a part is never recomputed
+by a run of the other. The scenario is the guide-star study's
 (``aobook.studies.STUDIES["guide-star-snr"]``): one frozen-flow layer, r0 = 0.16 m,
 L0 = 25 m, 15 m/s, 100-frame sequences scored from frame 30, at magnitudes 6 and 10.
+
+``--part pokes`` (the default):
 
 * Soapy: ``benchmarks/soapy_loop_worker.py`` in ``benchmarks/.venv-soapy`` runs Soapy's
   atmosphere, Shack-Hartmann WFS, interaction matrix, MVM reconstructor and science line
@@ -19,12 +24,29 @@ L0 = 25 m, 15 m/s, 100-frame sequences scored from frame 30, at magnitudes 6 and
 * aobook: ``aobook.loop.simulate`` on the same scenario, poked at 20 rad, 1 rad (the
   ``python -m aobook calibration`` comparison) and Soapy's 0.126 rad.
 
+``--part preset`` runs both simulators on the ``paper`` preset
+(:meth:`aobook.config.SystemConfig.paper`) instead, on the same scenario: Soapy with its
+own ``Piezo`` DM, ``centThreshold`` 0 (aotools' plain centre of gravity, negative pixels
+kept), its own photometry, the 20 rad poke and the preset's ``svd_conditioning`` for the
+MVM reconstructor, which Soapy reads as aobook does (a fraction of the largest singular
+value: ``numpy.linalg.pinv``'s ``rcond``), so it is passed as it is; aobook with
+``SystemConfig.paper``. Two more Soapy loops measure the DM's share of any difference:
+Soapy with aobook's ``"soapy-piezo"`` influence functions as ``CustomShapes`` (aobook pads
+its Piezo grid by ``round(n_pupil / (n_act - 1))`` = 16 pixels, Soapy's ``Piezo`` by
+``round(n_pupil / n_act)`` = 14, so Soapy's actuators are 15.4 pixels apart, not 15.9),
+and Soapy's ``Piezo`` keeping as many modes as aobook's loop does (the same conditioning
+keeps a different number of the two DMs' modes). Each run records the modes its
+reconstructor keeps and the conditioning that kept them.
+
 The two simulators draw different phase screens and noise, so their means differ by
 sampling as well: each is given with its standard error over sequences.
 
-Options: ``--soapy-sequences`` (100), ``--aobook-sequences`` (200), ``--jobs`` (Soapy
-workers at once, 2), ``--save``; see ``--help``. About 5 s per Soapy sequence on an idle
-core, 8-10 s on a shared one.
+Options: ``--part`` (``pokes``), ``--soapy-sequences`` (100), ``--aobook-sequences``
+(200), ``--jobs`` (Soapy workers at once, 2), ``--save``; see ``--help``. About 5 s per
+Soapy sequence on an idle core, 8-10 s on a shared one. The stored parts were written by
+``python benchmarks/soapy_loop.py --soapy-sequences 60`` and
+``python benchmarks/soapy_loop.py --part preset --soapy-sequences 40`` (each part's
+``command`` in the file).
 """
 
 from __future__ import annotations
@@ -44,7 +66,7 @@ from pathlib import Path
 import numpy as np
 
 from aobook.dm import DeformableMirror
-from aobook.loop import rad_to_nm, simulate
+from aobook.loop import OpenLoopAO, rad_to_nm, simulate
 from aobook.provenance import git_commit, write_json
 from aobook.studies import DATA, STUDIES
 
@@ -62,6 +84,14 @@ SOAPY_DEFAULT_POKE_NM = 10.0
 #: aobook's default poke and the calibration study's 1 rad, in rad at 500 nm.
 AOBOOK_POKES = (20.0, 1.0, SOAPY_DEFAULT_POKE_NM / rad_to_nm)
 SOAPY_POKES = (SOAPY_DEFAULT_POKE_NM / rad_to_nm, 20.0)
+#: The parts of the benchmark (``--part``).
+PARTS = ("pokes", "preset")
+#: The preset part's Soapy loops: run name -> (DM, modes). DM ``"Piezo"``: Soapy's own;
+#: ``"aobook"``: aobook's influence functions of the same system as ``CustomShapes``. Modes
+#: ``"conditioning"``: those the preset's ``svd_conditioning`` keeps; ``"aobook"``: as many
+#: as aobook's loop keeps.
+PRESET_SOAPY_LOOPS = {"soapy": ("Piezo", "conditioning"), "soapy, aobook's DM": ("aobook", "conditioning"),
+                      "soapy, aobook's modes": ("Piezo", "aobook")}
 
 
 def summary(wfe, start_frame):
@@ -72,19 +102,74 @@ def summary(wfe, start_frame):
             "n_sequences": int(len(per_sequence))}
 
 
-def scenario(magnitude):
-    """The guide-star study's scenario at ``magnitude``: (study, config, profile)."""
-    study = STUDIES[STUDY]
+def scenario(magnitude, system="default"):
+    """The guide-star study's scenario at ``magnitude`` on the named ``system``: (study, config, profile)."""
+    study = STUDIES[STUDY].on(system)
     scene = next(s for s in study.scenarios if s.magnitude == magnitude)
     return study, study.config(scene), scene.layer_profile(study.r0)
 
 
-def soapy_command(config, profile, magnitude, poke_nm, n_sequences, n_frames, influence, out, seed):
-    """Worker command line for one magnitude and poke, from aobook's configuration."""
+def paper_figures():
+    """The paper's WFE (nm) of the preset's loops: (magnitude, latency) -> nm.
+
+    Its zero-delay loops at magnitudes 6 and 10 (Fig. 5), the one-frame loop of the training
+    regime (magnitude 10) and the two-frame loop of the two-frame study (magnitude 6), as the
+    ``reproduction`` chapter pairs them.
+    """
+    snr = STUDIES[STUDY].paper_figures
+    return {(6.0, 0): snr["zero-delay at magnitude 6"], (10.0, 0): snr["zero-delay at magnitude 10"],
+            (10.0, 1): STUDIES["training-regime"].paper_figures["delayed"],
+            (6.0, 2): STUDIES["two-frame-latency"].paper_figures["delayed"]}
+
+
+def part_record(old, part, definition):
+    """The file's record and the part of it that this run resumes.
+
+    Parameters
+    ----------
+    old : dict
+        The stored file (empty if none).
+    part : {"pokes", "preset"}
+        The part this run computes: stored at the top level of the file (``pokes``) or
+        under its key ``"preset"``.
+    definition : dict
+        This run's definition of the part; its stored runs are kept only if the stored
+        definition is the same.
+
+    Returns
+    -------
+    record : dict
+        What the file will hold: the other part as it was stored.
+    section : dict
+        The part within ``record`` (``record`` itself for ``pokes``), with its
+        ``definition`` and ``runs``.
+    """
+    section = old if part == "pokes" else old.get("preset", {})
+    if section.get("definition") != definition:
+        section = {"definition": definition, "runs": {}}
+    if part == "pokes":
+        record = {**section, **({"preset": old["preset"]} if "preset" in old else {})}
+        return record, record
+    return {**old, "preset": section}, section
+
+
+def soapy_command(config, profile, magnitude, poke_nm, n_sequences, n_frames, influence, out, seed,
+                  n_modes=None):
+    """Worker command line for one magnitude and poke, from aobook's configuration.
+
+    ``influence`` is the .npy file of the DM's influence functions, loaded into Soapy as
+    ``CustomShapes``; ``None`` runs Soapy's own ``Piezo`` DM, which needs
+    ``config.dm_influence = "soapy-piezo"``. ``n_modes`` keeps that many modes in the
+    reconstructor instead of ``config.svd_conditioning``.
+    """
     if len(profile.fractions) != 1:
         raise ValueError(f"the Soapy loop takes one layer, got {len(profile.fractions)}")
+    if influence is None and config.dm_influence != "soapy-piezo":
+        raise ValueError(f"Soapy's Piezo DM is not dm_influence = {config.dm_influence!r}; "
+                         "pass that DM's influence functions")
+    dm = {"--dm-type": "Piezo"} if influence is None else {"--dm-type": "CustomShapes", "--influence": influence}
     args = {
-        "--out": out, "--influence": influence, "--pokes-nm": poke_nm, "--sequences": n_sequences,
+        "--out": out, **dm, "--pokes-nm": poke_nm, "--sequences": n_sequences,
         "--frames": n_frames, "--check-frames": 40, "--seed": seed,
         "--n-actuators": config.n_actuators_across ** 2, "--svd-conditioning": config.svd_conditioning,
         "--pupil-size": config.n_pupil, "--diameter": config.telescope_diameter,
@@ -93,6 +178,7 @@ def soapy_command(config, profile, magnitude, poke_nm, n_sequences, n_frames, in
         "--wavelength": config.wfs_wavelength, "--magnitude": magnitude, "--zero-point": config.zero_point,
         "--read-noise": config.read_noise, "--threshold": config.threshold, "--r0": profile.r0,
         "--L0": profile.L0, "--wind-speed": profile.wind_speeds[0], "--frame-rate": config.frame_rate,
+        **({} if n_modes is None else {"--n-modes": n_modes}),
     }
     return [str(SOAPY_PYTHON), str(SOAPY_WORKER)] + [str(x) for kv in args.items() for x in kv]
 
@@ -111,6 +197,8 @@ def run_soapy(cmd, log):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--part", choices=PARTS, default="pokes",
+                   help="the two pokes on the default system, or the paper preset")
     p.add_argument("--soapy-sequences", type=int, default=100)
     p.add_argument("--aobook-sequences", type=int, default=200)
     p.add_argument("--jobs", type=int, default=2, help="Soapy workers at once")
@@ -124,36 +212,48 @@ def main():
                          f"Create it with (from the repository root):\n    {SOAPY_SETUP}")
     study = STUDIES[STUDY]
     definition = {"study": STUDY, "magnitudes": list(MAGNITUDES), "latencies": list(LATENCIES),
-                  "n_frames": study.n_frames, "start_frame": study.start_frame, "seed": study.seed,
-                  "aobook_pokes_rad": list(AOBOOK_POKES), "soapy_pokes_rad": list(SOAPY_POKES),
-                  "soapy_sequences": args.soapy_sequences, "aobook_sequences": args.aobook_sequences}
-    record = {"definition": definition, "runs": {}}
-    if args.save.exists():
-        old = json.loads(args.save.read_text())
-        if old.get("definition") == definition:
-            record = old
+                  "n_frames": study.n_frames, "start_frame": study.start_frame, "seed": study.seed}
+    if args.part == "pokes":
+        definition.update(aobook_pokes_rad=list(AOBOOK_POKES), soapy_pokes_rad=list(SOAPY_POKES))
+    else:
+        preset = scenario(MAGNITUDES[0], "paper")[1]
+        definition.update(system="paper", poke_rad=preset.calibration_poke,
+                          svd_conditioning=preset.svd_conditioning, soapy_loops=list(PRESET_SOAPY_LOOPS))
+    definition.update(soapy_sequences=args.soapy_sequences, aobook_sequences=args.aobook_sequences)
+    record, section = part_record(json.loads(args.save.read_text()) if args.save.exists() else {},
+                                  args.part, definition)
     command = "python benchmarks/soapy_loop.py" + "".join(
         f" --{k.replace('_', '-')} {v}" for k, v in vars(args).items()
-        if k in ("soapy_sequences", "aobook_sequences") and v != p.get_default(k))
+        if k in ("part", "soapy_sequences", "aobook_sequences") and v != p.get_default(k))
 
     def store(key, value):
-        record["runs"][key] = value
-        record.update(commit=git_commit(), command=command)
+        section["runs"][key] = value
+        section.update(commit=git_commit(), command=command)
         write_json(args.save, record)
 
     work = Path(tempfile.mkdtemp(prefix="soapy-loop-"))
+    system = "default" if args.part == "pokes" else "paper"
     influence = work / "influence.npy"  # the DM does not depend on the magnitude
-    np.save(influence, DeformableMirror(scenario(MAGNITUDES[0])[1]).influence)
+    np.save(influence, DeformableMirror(scenario(MAGNITUDES[0], system)[1]).influence)
+    if args.part == "pokes":
+        soapy_loops = [(f"soapy / magnitude {m:g} / poke {poke:.4g}", m, poke, influence, None)
+                       for m in MAGNITUDES for poke in SOAPY_POKES]
+        aobook_loops = [(f"aobook / magnitude {m:g} / poke {poke:.4g}", m, poke)
+                        for m in MAGNITUDES for poke in AOBOOK_POKES]
+    else:
+        # the modes aobook's preset keeps (its interaction matrix does not depend on the magnitude)
+        aobook_modes = OpenLoopAO(scenario(MAGNITUDES[0], system)[1]).n_modes
+        soapy_loops = [(f"{name} / magnitude {m:g}", m, definition["poke_rad"], influence if dm == "aobook" else None,
+                        aobook_modes if modes == "aobook" else None)
+                       for m in MAGNITUDES for name, (dm, modes) in PRESET_SOAPY_LOOPS.items()]
+        aobook_loops = [(f"aobook / magnitude {m:g}", m, definition["poke_rad"]) for m in MAGNITUDES]
     jobs = []
-    for magnitude in MAGNITUDES:
-        _, config, profile = scenario(magnitude)
-        for poke in SOAPY_POKES:
-            key = f"soapy / magnitude {magnitude:g} / poke {poke:.4g}"
-            if key not in record["runs"]:
-                out = work / f"soapy-{magnitude:g}-{poke:.4g}.json"
-                jobs.append((key, soapy_command(config, profile, magnitude, poke * rad_to_nm,
-                                                args.soapy_sequences, study.n_frames, influence, out,
-                                                study.seed), work / f"{out.stem}.log"))
+    for key, magnitude, poke, dm, n_modes in soapy_loops:
+        if key not in section["runs"]:
+            _, config, profile = scenario(magnitude, system)
+            out = work / f"soapy-{len(jobs)}.json"
+            jobs.append((key, soapy_command(config, profile, magnitude, poke * rad_to_nm, args.soapy_sequences,
+                                            study.n_frames, dm, out, study.seed, n_modes), work / f"{out.stem}.log"))
     print(f"{len(jobs)} Soapy runs of {args.soapy_sequences} sequences; logs in {work}", flush=True)
 
     def soapy_part(job):
@@ -162,29 +262,35 @@ def main():
         result = run_soapy(cmd, log)
         run = result["runs"][0]
         return key, {"soapy_version": result["soapy_version"], "poke_nm": run["poke_nm"],
-                     "n_modes": run["n_modes"], "own_loop_check_nm": run["own_loop_check_nm"],
+                     "n_modes": run["n_modes"], "svd_conditioning": run["svd_conditioning"],
+                     "own_loop_check_nm": run["own_loop_check_nm"],
                      "wall_time_s": round(time.perf_counter() - t0, 1),
                      "loops": {f"latency {k}": summary(v, study.start_frame) for k, v in run["wfe_nm"].items()}}
 
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         soapy_parts = pool.map(soapy_part, jobs)
-        for magnitude in MAGNITUDES:
-            _, config, profile = scenario(magnitude)
-            for poke in AOBOOK_POKES:
-                key = f"aobook / magnitude {magnitude:g} / poke {poke:.4g}"
-                if key in record["runs"]:
-                    continue
-                t0 = time.perf_counter()
-                result = simulate(config.replace(calibration_poke=float(poke)), profile, args.aobook_sequences,
-                                  study.n_frames, seed=study.seed, latencies=LATENCIES, progress=False)
-                store(key, {"wall_time_s": round(time.perf_counter() - t0, 1),
-                            "loops": {k: summary(v, study.start_frame) for k, v in result.wfe.items()}})
-                print(f"{key}: done", flush=True)
+        for key, magnitude, poke in aobook_loops:
+            if key in section["runs"]:
+                continue
+            _, config, profile = scenario(magnitude, system)
+            t0 = time.perf_counter()
+            ao = OpenLoopAO(config.replace(calibration_poke=float(poke)))
+            result = simulate(ao, profile, args.aobook_sequences, study.n_frames, seed=study.seed,
+                              latencies=LATENCIES, progress=False)
+            value = {"wall_time_s": round(time.perf_counter() - t0, 1),
+                     "loops": {k: summary(v, study.start_frame) for k, v in result.wfe.items()}}
+            if args.part == "preset":
+                value["n_modes"] = ao.n_modes
+            store(key, value)
+            print(f"{key}: done", flush=True)
         for key, value in soapy_parts:
             store(key, value)
             print(f"{key}: done, own-loop check {value['own_loop_check_nm']}", flush=True)
     shutil.rmtree(work)  # the workers' logs and outputs; kept only when one fails
-    print_table(record)
+    if args.part == "pokes":
+        print_table(record)
+    else:
+        print_preset_table(record["preset"])
 
 
 def print_table(record):
@@ -208,8 +314,38 @@ def print_table(record):
                            for key, run in runs.items() if key.startswith(name)] for name in ("soapy", "aobook")}
     if all(per_sequence.values()):
         soapy_s, aobook_s = (float(np.mean(v)) for v in per_sequence.values())
-        print(f"\nwall time per {definition['n_frames']}-frame sequence: Soapy {soapy_s:.2f} s, aobook {aobook_s:.2f} s; "
-              f"ratio Soapy / aobook {soapy_s / aobook_s:.1f}")
+        print(f"\nwall time per {definition['n_frames']}-frame sequence: Soapy {soapy_s:.2f} s, "
+              f"aobook {aobook_s:.2f} s; ratio Soapy / aobook {soapy_s / aobook_s:.1f}")
+
+
+def print_preset_table(part):
+    """The preset's loops in Soapy (its own, with aobook's DM, with aobook's modes) and aobook, beside the paper."""
+    runs, paper = part["runs"], paper_figures()
+    names = [*PRESET_SOAPY_LOOPS, "aobook"]
+
+    def cell(name, magnitude, latency):
+        run = runs.get(f"{name} / magnitude {magnitude:g}")
+        if run is None:
+            return f"{'-':>14}"
+        loop = run["loops"][f"latency {latency}"]
+        return f"{loop['mean_nm']:>8.1f} +- {loop['sem_nm']:<3.1f}"
+
+    print(f"\n{'magnitude':>9} {'latency':>7} " + " ".join(f"{n:>18}" for n in names) + f" {'paper':>6}")
+    for magnitude in MAGNITUDES:
+        for latency in LATENCIES:
+            theirs = paper.get((magnitude, latency))
+            print(f"{magnitude:>9g} {latency:>7} " + " ".join(f"{cell(n, magnitude, latency):>18}" for n in names)
+                  + f" {theirs if theirs else '-':>6}")
+    print("modes kept: " + ", ".join(f"{key} {run['n_modes']}" for key, run in runs.items()))
+    lo, hi = MAGNITUDES
+    for name in names:
+        pair = [runs.get(f"{name} / magnitude {m:g}") for m in (lo, hi)]
+        if all(pair):
+            (a, a_err), (b, b_err) = ((r["loops"]["latency 0"]["mean_nm"], r["loops"]["latency 0"]["sem_nm"])
+                                      for r in pair)
+            ratio_err = np.hypot(b_err / a, b * a_err / a**2)
+            print(f"{name}: zero-delay magnitude {hi:g} / {lo:g} = {b / a:.3f} +- {ratio_err:.3f} "
+                  f"(paper {paper[(hi, 0)] / paper[(lo, 0)]:.3f})")
 
 
 if __name__ == "__main__":

@@ -7,8 +7,15 @@ every frame of every sequence at each latency, as Soapy's science camera measure
 (``calc_wavefronterror``: nm, piston removed, over the pupil).
 
 The DM is Soapy's ``CustomShapes`` loaded with aobook's influence functions (Gaussian,
-coupling 0.3, Fried geometry), so the DM and its geometry are the same in both
-simulators; everything else is Soapy's. The loop gain is 1 (Soapy's default of 0.6
+coupling 0.3, Fried geometry; ``--dm-type CustomShapes --influence FILE``), so the DM and
+its geometry are the same in both simulators, or Soapy's own ``Piezo`` DM
+(``--dm-type Piezo``, its default ``interpOrder`` of 2), as the ``paper`` preset has it;
+everything else is Soapy's. The reconstructor (``MVM``) inverts the interaction matrix
+with ``numpy.linalg.pinv(imat, svdConditioning)``, which drops the singular values at or
+below ``svdConditioning`` times the largest: aobook's ``svd_conditioning``, relative to
+the largest as well. ``--n-modes N`` keeps the N largest modes instead, with the
+conditioning set to the geometric mean of the N-th and (N+1)-th relative singular
+values. The loop gain is 1 (Soapy's default of 0.6
 would low-pass the open-loop commands; aobook applies the reconstruction as it is), and
 the interaction matrix is poked without WFS noise, as aobook's is.
 
@@ -56,13 +63,21 @@ SKIPPED_READOUT = 48
 
 
 def loop_config(args, shapes_file, poke_nm):
-    """Soapy's configuration: the WFS benchmark's, plus the DM, reconstructor and science path."""
+    """Soapy's configuration: the WFS benchmark's, plus the DM, reconstructor and science path.
+
+    ``shapes_file`` is the FITS file of a ``CustomShapes`` DM's influence functions; ``None``
+    for the ``Piezo`` DM, whose ``nxActuators`` is the number across (the custom one's is
+    the total).
+    """
     config = soapy_config(args)
     config.update({"nDM": 1, "nSci": 1, "nIters": max(args.frames, args.check_frames)})
-    config["DM"] = {0: {
-        "type": "CustomShapes", "dmShapesFilename": shapes_file, "nxActuators": args.n_actuators,
-        "svdConditioning": args.svd_conditioning, "gain": 1.0, "closed": False, "iMatValue": poke_nm,
-    }}
+    dm = {"type": args.dm_type, "svdConditioning": args.svd_conditioning, "gain": 1.0, "closed": False,
+          "iMatValue": poke_nm}
+    if args.dm_type == "Piezo":
+        dm["nxActuators"] = int(round(args.n_actuators ** 0.5))
+    else:
+        dm.update({"dmShapesFilename": shapes_file, "nxActuators": args.n_actuators})
+    config["DM"] = {0: dm}
     config["Reconstructor"] = {"type": "MVM", "svdConditioning": args.svd_conditioning, "gain": 1.0,
                                "imat_noise": False}
     config["Science"] = {0: {"position": [0.0, 0.0], "FOV": 1.0, "wavelength": 1.65e-6, "pxls": 32,
@@ -71,7 +86,11 @@ def loop_config(args, shapes_file, poke_nm):
 
 
 def make_sim(args, shapes_file, poke_nm):
-    """An initialised ``soapy.Sim`` with its interaction and control matrices made."""
+    """An initialised ``soapy.Sim`` with its interaction and control matrices made.
+
+    With ``args.n_modes``, the control matrix is made again with the conditioning that keeps
+    that many modes (module docstring).
+    """
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
         yaml.safe_dump(loop_config(args, shapes_file, poke_nm), fh)
         path = fh.name
@@ -81,6 +100,13 @@ def make_sim(args, shapes_file, poke_nm):
     finally:
         os.unlink(path)
     sim.makeIMat(forceNew=True)
+    if args.n_modes is not None:
+        singular = np.linalg.svd(sim.recon.interaction_matrix, compute_uv=False)
+        if not 1 <= args.n_modes < len(singular):
+            raise SystemExit(f"--n-modes = {args.n_modes} must be 1 to {len(singular) - 1}")
+        relative = singular / singular[0]
+        sim.recon.config.svdConditioning = float(np.sqrt(relative[args.n_modes - 1] * relative[args.n_modes]))
+        sim.recon.calcCMat()
     return sim
 
 
@@ -142,15 +168,18 @@ def check_own_loop(sim, n_frames, seed):
 def main():
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--out", required=True, help="JSON file to write (Soapy prints its own log to stdout)")
-    p.add_argument("--influence", required=True, help="aobook's influence functions, .npy (n_act, n, n)")
+    p.add_argument("--dm-type", choices=("CustomShapes", "Piezo"), default="CustomShapes",
+                   help="Soapy DM: aobook's influence functions (--influence) or Soapy's own Piezo")
+    p.add_argument("--influence", help="aobook's influence functions, .npy (n_act, n, n), for CustomShapes")
     p.add_argument("--pokes-nm", type=float, nargs="+", required=True,
                    help="interaction-matrix poke amplitudes, nm of optical path at the actuator")
     p.add_argument("--sequences", type=int, default=20)
     p.add_argument("--frames", type=int, default=100)
     p.add_argument("--latencies", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--check-frames", type=int, default=0)
-    p.add_argument("--n-actuators", type=int, default=64)
+    p.add_argument("--n-actuators", type=int, default=64, help="in all (a square number for Piezo)")
     p.add_argument("--svd-conditioning", type=float, default=0.05)
+    p.add_argument("--n-modes", type=int, help="modes to keep, instead of --svd-conditioning")
     add_system_arguments(p)  # the WFS and atmosphere, as benchmarks/soapy_worker.py takes them
     args = p.parse_args()
     args.warmup = 0
@@ -158,10 +187,15 @@ def main():
         if getattr(args, name) < 1:
             raise SystemExit(f"--{name} = {getattr(args, name)} must be >= 1")
 
-    influence = np.load(args.influence)
-    with tempfile.NamedTemporaryFile(suffix=".fits", delete=False) as fh:
-        shapes_file = fh.name
-    fits.writeto(shapes_file, influence.astype(np.float32), overwrite=True)
+    if (args.dm_type == "CustomShapes") != (args.influence is not None):
+        raise SystemExit("--influence is needed with --dm-type CustomShapes, and only with it")
+    if args.dm_type == "Piezo" and round(args.n_actuators ** 0.5) ** 2 != args.n_actuators:
+        raise SystemExit(f"--n-actuators = {args.n_actuators} must be a square for the Piezo DM")
+    shapes_file = None
+    if args.influence is not None:
+        with tempfile.NamedTemporaryFile(suffix=".fits", delete=False) as fh:
+            shapes_file = fh.name
+        fits.writeto(shapes_file, np.load(args.influence).astype(np.float32), overwrite=True)
     runs = []
     try:
         for poke_nm in args.pokes_nm:
@@ -175,14 +209,18 @@ def main():
                 for k, series in run_sequence(sim, args.frames, args.latencies, args.seed + 1 + s).items():
                     wfe[k].append(series.tolist())
                 print(f"poke {poke_nm:g} nm: sequence {s + 1}/{args.sequences}", file=sys.stderr, flush=True)
+            singular = np.linalg.svd(sim.recon.interaction_matrix, compute_uv=False)
             runs.append({
                 "poke_nm": poke_nm, "setup_s": setup_s, "loop_s": time.perf_counter() - t0,
                 "n_modes": int(np.linalg.matrix_rank(sim.recon.control_matrix)),
+                "svd_conditioning": sim.recon.config.svdConditioning,
+                "relative_singular_values": (singular / singular[0]).tolist(),
                 "own_loop_check_nm": check,
                 "wfe_nm": {str(k): v for k, v in wfe.items()},
             })
     finally:
-        os.unlink(shapes_file)
+        if shapes_file is not None:
+            os.unlink(shapes_file)
     with open(args.out, "w") as fh:
         json.dump({"soapy_version": soapy.__version__, "magnitude": args.magnitude,
                    "frames": args.frames, "sequences": args.sequences, "runs": runs}, fh)

@@ -54,3 +54,45 @@ def test_a_multi_layer_profile_is_refused_by_its_layer_count(soapy_loop, tmp_pat
     with pytest.raises(ValueError, match="one layer, got 4"):
         soapy_loop.soapy_command(config, four_layer_profile(), 10.0, 10.0, 3, 100, tmp_path / "i.npy",
                                  tmp_path / "o.json", 1)
+
+
+def test_the_preset_worker_gets_soapys_piezo_dm_its_threshold_conditioning_and_poke(soapy_loop, tmp_path):
+    study, config, profile = soapy_loop.scenario(6.0, "paper")
+    assert config.dm_influence == "soapy-piezo" and config.magnitude == 6.0
+    cmd = soapy_loop.soapy_command(config, profile, 6.0, config.calibration_poke * rad_to_nm, 3, study.n_frames,
+                                   None, tmp_path / "out.json", study.seed)
+    args = dict(zip(cmd[2::2], cmd[3::2]))
+    assert args["--dm-type"] == "Piezo" and "--influence" not in args and "--n-modes" not in args
+    assert float(args["--threshold"]) == 0.0
+    # Soapy's svdConditioning is relative to the largest singular value, as aobook's is: passed as it is
+    assert float(args["--svd-conditioning"]) == config.svd_conditioning
+    assert float(args["--pokes-nm"]) == pytest.approx(20.0 * 500.0 / (2 * np.pi))
+    custom = soapy_loop.soapy_command(config, profile, 6.0, 10.0, 3, study.n_frames, tmp_path / "i.npy",
+                                      tmp_path / "out.json", study.seed, n_modes=56)
+    args = dict(zip(custom[2::2], custom[3::2]))
+    assert args["--dm-type"] == "CustomShapes" and int(args["--n-modes"]) == 56
+
+
+def test_soapys_piezo_dm_is_refused_for_the_gaussian_dm(soapy_loop, tmp_path):
+    _, config, profile = soapy_loop.scenario(10.0)
+    with pytest.raises(ValueError, match="Piezo DM is not dm_influence = 'gaussian'"):
+        soapy_loop.soapy_command(config, profile, 10.0, 10.0, 3, 100, None, tmp_path / "o.json", 1)
+
+
+def test_a_part_resumes_on_its_own_definition_and_leaves_the_other_as_stored(soapy_loop):
+    pokes = {"definition": {"a": 1}, "runs": {"soapy / x": 1}, "commit": "c", "command": "python x"}
+    preset = {"definition": {"b": 2}, "runs": {"aobook / y": 2}}
+    record, section = soapy_loop.part_record({**pokes, "preset": preset}, "preset", {"b": 2})
+    assert section is record["preset"] and section["runs"] == {"aobook / y": 2}
+    assert {k: record[k] for k in pokes} == pokes
+    record, section = soapy_loop.part_record({**pokes, "preset": preset}, "preset", {"b": 3})
+    assert section == {"definition": {"b": 3}, "runs": {}} and record["runs"] == pokes["runs"]
+    record, section = soapy_loop.part_record({**pokes, "preset": preset}, "pokes", {"a": 4})
+    assert section is record and record["runs"] == {} and record["preset"] == preset
+    record, section = soapy_loop.part_record({}, "pokes", {"a": 1})
+    assert record == {"definition": {"a": 1}, "runs": {}}
+
+
+def test_the_paper_figures_of_the_preset_loops(soapy_loop):
+    figures = soapy_loop.paper_figures()
+    assert figures == {(6.0, 0): 157.1, (10.0, 0): 243.4, (10.0, 1): 253.9, (6.0, 2): 225.6}
