@@ -338,7 +338,8 @@ class SystemConfig:
           plain centre of gravity at a threshold of 0;
         - ``photometry = "soapy"`` (Soapy's sharing of the pupil's photons);
         - ``dm_influence = "soapy-piezo"`` (Soapy's ``Piezo`` DM, which the paper's
-          "8 x 8 piezo" names);
+          "8 x 8 piezo" names, with a 3% wider actuator pitch than Soapy 0.15.0's:
+          :func:`aobook.dm.soapy_piezo_influence`);
         - ``svd_conditioning = 0.011``: fitted to the paper's level, not known. The paper
           does not state it, and Soapy's default of 0 keeps the DM's unseen modes (a WFE
           of about 3e4 nm). Any value in (0.0096, 0.0126] keeps the same 56 of the Piezo

@@ -40,6 +40,12 @@ def soapy_piezo_influence(config, order=SOAPY_PIEZO_ORDER):
     grid), the outer ones 0.4 pixel inside the pupil edge. An interpolating spline is 0
     at the neighbouring actuators and has negative side lobes, unlike the Gaussian.
 
+    One difference from Soapy 0.15.0 is known: its ``Piezo`` pads by
+    ``round(n_pupil / n_act)`` elements (``spcing = nx_dm_elements / nxActuators``), 14
+    for the default grid, not 16, so its actuators sit 15.4 pixels apart. Its singular
+    values differ accordingly: the conditioning that keeps 56 modes here keeps 59 there
+    (``python benchmarks/soapy_loop.py --part preset``, ``data/results/soapy-loop.json``).
+
     Parameters
     ----------
     config : aobook.config.SystemConfig
