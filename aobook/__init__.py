@@ -4,7 +4,8 @@ neural networks for open-loop adaptive optics*).
 
 Modules, in import order: :mod:`aobook.config`, :mod:`aobook.provenance` (atomic
 writes, commits, checksums), :mod:`aobook.metrics`, :mod:`aobook.atmosphere`,
-:mod:`aobook.wfs`, :mod:`aobook.dm`, :mod:`aobook.loop`, :mod:`aobook.predictors` (a
+:mod:`aobook.wfs`, :mod:`aobook.dm`, :mod:`aobook.loop`, :mod:`aobook.science` (the
+science camera: the long-exposure PSF, its Strehl ratio and halo profiles), :mod:`aobook.predictors` (a
 package: ``base``, the streaming protocol; ``lstm``, ``streaming``, ``linear``,
 ``adaptive``, ``bank``, ``kalman``, ``storage``), :mod:`aobook.training`, :mod:`aobook.datasets`,
 :mod:`aobook.baselines` (the registry of the predictors that are not networks and
