@@ -20,6 +20,8 @@ Units and grid, one convention for the whole module:
   direction, measured from +x towards +y); the optical axis is pixel
   ``(n // 2, n // 2)``, and a phase that grows along +x moves the image towards +x.
 
+:func:`loop_psfs` images every loop of :func:`aobook.loop.simulate` on the same phase.
+
 Known limits: monochromatic, no detector (pixels are point samples of the PSF, no
 integration, noise or jitter), and the field stops at ``+-n_pupil / 2`` lambda/D, where the
 pupil's sampling aliases the halo.
@@ -27,6 +29,7 @@ pupil's sampling aliases the halo.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -34,11 +37,11 @@ import numpy as np
 import scipy.fft
 
 from aobook.config import ARCSEC, SystemConfig
-from aobook.loop import OpenLoopAO
+from aobook.loop import OpenLoopAO, as_system, delayed, simulate_chunk
 from aobook.metrics import H_BAND_NM, marechal_strehl
 from aobook.wfs import PHASE_WAVELENGTH, pupil_mask
 
-__all__ = ["PSF", "ContrastProfile", "StrehlRatio", "contrast_profile", "psf", "strehl"]
+__all__ = ["PSF", "ContrastProfile", "StrehlRatio", "contrast_profile", "loop_psfs", "psf", "strehl"]
 
 
 @dataclass(frozen=True)
@@ -195,7 +198,7 @@ def psf(residual_phase, config_or_pupil, wavelength=H_BAND_NM * 1e-9, oversampli
         or system gives its telescope diameter.
     chunk_frames : int
         Frames transformed at once: the memory is about ``chunk_frames * n^2 * 16`` bytes
-        (33 MB at 32 frames of 448 x 448), whatever the number of frames.
+        (103 MB at 32 frames of 448 x 448), whatever the number of frames.
 
     Returns
     -------
@@ -258,8 +261,8 @@ def strehl(image):
     StrehlRatio
         ``peak``: the largest pixel of the image (its own Strehl ratio, whatever the
         aberration); ``marechal``: ``exp(-(2 pi wfe_nm / lambda)^2)`` from the mean RMS WFE,
-        close to it for small residuals (a few per cent at sigma = 0.5 rad) and below it for
-        residuals dominated by a few low-order modes.
+        within 1% of it for the Gaussian residuals of 0.2-0.5 rad the tests measure, and far
+        below it for a residual dominated by tip-tilt, which moves the image without blurring it.
     """
     if not isinstance(image, PSF):
         raise ValueError(f"image must be a PSF from aobook.science.psf; got {type(image).__name__}")
@@ -333,3 +336,69 @@ def contrast_profile(image, bin_width=None, direction=None, half_width=15.0):
     direction = float(direction)
     return ContrastProfile(centres, mean, binned(wedge(direction)), binned(wedge(direction + 90.0)),
                            direction, half_width)
+
+
+def loop_psfs(system, profile, n_sequences, n_frames, seed=0, latencies=(0, 1), predictors=None,
+              start_frame=0, chunk_sequences=16, wind_speed=None, wind_direction=None, **camera):
+    """The long exposure of each loop of :func:`aobook.loop.simulate`, on the same phase.
+
+    :func:`aobook.loop.simulate` keeps each loop's RMS WFE, not its residual phase; this
+    streams the same chunks from the same seeds (so each PSF's ``wfe_nm`` is the mean of
+    ``simulate``'s WFE over the same frames) and keeps, per loop, the image of the
+    residual :meth:`aobook.loop.OpenLoopAO.residual` over the system's science mask.
+
+    Parameters
+    ----------
+    system : aobook.config.SystemConfig or aobook.loop.OpenLoopAO
+        The system (:func:`aobook.loop.as_system`).
+    profile : aobook.atmosphere.LayerProfile
+        The turbulence.
+    n_sequences, n_frames : int
+        Number and length of the sequences.
+    seed, chunk_sequences, wind_speed, wind_direction
+        As for :func:`aobook.loop.simulate`; the same values give the same phase.
+    latencies : sequence of int
+        Delayed loops (0 = zero-delay), named ``"latency k"`` as in ``simulate``.
+    predictors : dict of str to callable, optional
+        ``name -> f(slopes) -> applied slopes``, as for ``simulate``.
+    start_frame : int
+        First frame of the exposure; a loop of latency k starts at ``max(start_frame, k)``,
+        its first corrected frame.
+    **camera
+        ``wavelength``, ``oversampling``, ``chunk_frames`` of :func:`psf`.
+
+    Returns
+    -------
+    dict of str to PSF
+        One long exposure per loop, over ``n_sequences`` times its frames.
+    """
+    system = as_system(system)
+    if isinstance(start_frame, bool) or not isinstance(start_frame, (int, np.integer)) \
+            or not 0 <= start_frame < n_frames:
+        raise ValueError(f"start_frame = {start_frame!r} must be an integer in [0, n_frames = {n_frames})")
+    chunk_sequences = _check_integer("chunk_sequences", chunk_sequences, 1)
+    predictors = predictors or {}
+    first = {f"latency {k}": max(int(start_frame), int(k)) for k in latencies}
+    first.update({name: int(start_frame) for name in predictors})
+    late = [name for name, t in first.items() if t >= n_frames]
+    if late:
+        raise ValueError(f"latencies {late} leave no corrected frame in n_frames = {n_frames}")
+    parts = {name: [] for name in first}
+    n_chunks = -(-n_sequences // chunk_sequences)
+    for c, child in enumerate(np.random.SeedSequence(seed).spawn(n_chunks)):
+        lo, hi = c * chunk_sequences, min((c + 1) * chunk_sequences, n_sequences)
+        winds = [w if w is None or np.ndim(w) == 0 else np.asarray(w)[lo:hi] for w in (wind_speed, wind_direction)]
+        phase, slopes = simulate_chunk(system.wfs, profile, hi - lo, n_frames, child, *winds)
+        applied = {f"latency {k}": delayed(slopes, k) for k in latencies}
+        applied.update({name: f(slopes) for name, f in predictors.items()})
+        for name, t in first.items():
+            parts[name].append(psf(system.residual(phase[:, t:], applied[name][:, t:]), system, **camera))
+    return {name: _mean_exposure(chunks) for name, chunks in parts.items()}
+
+
+def _mean_exposure(chunks):
+    """One long exposure from exposures of the same camera, weighted by their frames."""
+    n = sum(p.n_frames for p in chunks)
+    image = sum(p.image * p.n_frames for p in chunks) / n
+    wfe_nm = sum(p.wfe_nm * p.n_frames for p in chunks) / n
+    return dataclasses.replace(chunks[0], image=image, n_frames=n, wfe_nm=float(wfe_nm))

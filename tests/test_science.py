@@ -10,7 +10,7 @@ from scipy.special import j1
 from aobook import science
 from aobook.atmosphere import single_layer
 from aobook.config import ARCSEC, SystemConfig
-from aobook.loop import OpenLoopAO, delayed, simulate_chunk
+from aobook.loop import OpenLoopAO, delayed, simulate, simulate_chunk
 from aobook.wfs import pupil_mask
 
 N_PUPIL = 112
@@ -156,8 +156,13 @@ def test_a_bandwidth_error_spreads_the_halo_along_the_wind():
     assert along_over_across(science.psf(isotropic * TO_500, config), 30.0) == pytest.approx(1.0, abs=0.1)
 
 
-def test_the_loop_residual_gives_the_loops_own_wfe_and_a_strehl_near_marechal():
-    system = OpenLoopAO(SystemConfig())
+@pytest.fixture(scope="module")
+def system():
+    """The default system, built once (interaction and control matrices)."""
+    return OpenLoopAO(SystemConfig())
+
+
+def test_the_loop_residual_gives_the_loops_own_wfe_and_a_strehl_near_marechal(system):
     phase, slopes = simulate_chunk(system.wfs, single_layer(), 2, 8, np.random.SeedSequence(0))
     for latency in (0, 1):
         applied = delayed(slopes, latency)[:, latency:]            # the frames the loop has corrected
@@ -166,6 +171,20 @@ def test_the_loop_residual_gives_the_loops_own_wfe_and_a_strehl_near_marechal():
         assert image.wfe_nm == pytest.approx(wfe, rel=1e-6)         # the loop's unit and pupil: rad at 500 nm
         # about 170 nm: Marechal within 2% of the image's Strehl (measured 0.1% and 0.3%)
         assert science.strehl(image).peak == pytest.approx(science.strehl(image).marechal, rel=0.02)
+
+
+def test_loop_psfs_image_the_loops_of_simulate_on_the_same_phase(system):
+    # 3 sequences in chunks of 2, 10 frames from frame 2: each exposure's WFE is simulate's mean WFE
+    # of the same loop over the same frames, and the delayed loop's image is the dimmer
+    run = dict(n_sequences=3, n_frames=10, seed=4, latencies=(0, 2), chunk_sequences=2)
+    images = science.loop_psfs(system, single_layer(), start_frame=2, **run)
+    wfe = simulate(system, single_layer(), progress=False, **run).wfe
+    for name in ("latency 0", "latency 2"):
+        assert images[name].n_frames == 3 * 8
+        assert images[name].wfe_nm == pytest.approx(wfe[name][:, 2:].mean(), rel=1e-6)
+    assert science.strehl(images["latency 2"]).peak < science.strehl(images["latency 0"]).peak
+    with pytest.raises(ValueError, match="start_frame"):
+        science.loop_psfs(system, single_layer(), start_frame=10, **run)
 
 
 def test_bad_input_is_refused_naming_the_parameter():
