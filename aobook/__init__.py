@@ -7,7 +7,8 @@ writes, commits, checksums), :mod:`aobook.metrics`, :mod:`aobook.atmosphere`,
 :mod:`aobook.wfs`, :mod:`aobook.dm`, :mod:`aobook.loop`, :mod:`aobook.science` (the
 science camera: the long-exposure PSF, its Strehl ratio and halo profiles), :mod:`aobook.predictors` (a
 package: ``base``, the streaming protocol; ``lstm``, ``streaming``, ``linear``,
-``adaptive``, ``bank``, ``kalman``, ``storage``), :mod:`aobook.training`, :mod:`aobook.datasets`,
+``adaptive``, ``bank``, ``kalman``, ``frozen_flow``, ``storage``), :mod:`aobook.training`,
+:mod:`aobook.datasets`,
 :mod:`aobook.baselines` (the registry of the predictors that are not networks and
 their fitting sets), :mod:`aobook.evaluation` (the test protocol),
 :mod:`aobook.controllers` (the closed-loop controllers: the integrator and POLC),

@@ -5,8 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from aobook.predictors import (AdaptivePredictor, IteratedPredictor, KalmanPredictor, LinearPredictor, LSTMPredictor,
-                               PredictorBank, StreamingLSTM, predict_sequences, predictor_classes)
+from aobook.predictors import (AdaptivePredictor, FrozenFlowPredictor, IteratedPredictor, KalmanPredictor,
+                               LinearPredictor, LSTMPredictor, PredictorBank, StreamingLSTM, predict_sequences,
+                               predictor_classes)
 
 N_SLOPES = 8
 
@@ -32,6 +33,11 @@ def _kalman(latency_frames=1, n_modes=None):
                                latency_frames=latency_frames, n_modes=n_modes)
 
 
+def _frozen_flow(**kwargs):
+    """A frozen-flow predictor on a 2 x 2 grid of subapertures (4 x and 4 y slopes), 0.6 m at 150 Hz."""
+    return FrozenFlowPredictor([[0, 0], [1, 0], [0, 1], [1, 1]], 0.6, 150.0, **kwargs)
+
+
 #: One or more small instances of every predictor class, at each horizon it supports.
 BUILDERS = {
     "aobook.predictors.linear.LinearPredictor": [lambda: _linear(3, 0), lambda: _linear(2, 1, latency_frames=2)],
@@ -43,6 +49,9 @@ BUILDERS = {
         lambda: PredictorBank({"a": _linear(1, 4), "b": _linear(3, 5)}, weighting="best")],     # members stepped
     "aobook.predictors.streaming.StreamingLSTM": [_lstm, lambda: _lstm(latency_frames=2)],
     "aobook.predictors.kalman.KalmanPredictor": [_kalman, lambda: _kalman(latency_frames=2, n_modes=5)],
+    "aobook.predictors.frozen_flow.FrozenFlowPredictor": [
+        lambda: _frozen_flow(lag_frames=2, forgetting_frames=5.0),
+        lambda: _frozen_flow(latency_frames=2, lag_frames=1, prior_wind=(20.0, 30.0))],
     "aobook.predictors.streaming.IteratedPredictor": [lambda: IteratedPredictor(_lstm(), n_steps=2),
                                                       lambda: IteratedPredictor(_linear(2, 6), n_steps=3)],
 }

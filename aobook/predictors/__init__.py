@@ -21,6 +21,8 @@ One module per concept:
 - :mod:`aobook.predictors.kalman`: :class:`KalmanPredictor`, a Kalman filter on one
   AR(2) model per Karhunen-Loeve mode of the slopes, identified from telemetry, its
   measurement noise from the sensor model (the open-loop half of LQG).
+- :mod:`aobook.predictors.frozen_flow`: :class:`FrozenFlowPredictor`, the slope maps
+  translated by a wind estimated from the running lag-k cross-correlation of the telemetry.
 - :mod:`aobook.predictors.storage`: :func:`save_predictor` and :func:`load_predictor`,
   weights with JSON metadata, written atomically and checked on load.
 
@@ -32,6 +34,7 @@ by :mod:`aobook.baselines`. Every name below is importable from
 from aobook.predictors.adaptive import AdaptivePredictor
 from aobook.predictors.bank import PredictorBank, wind_sectors
 from aobook.predictors.base import History, StreamingPredictor, predictor_classes
+from aobook.predictors.frozen_flow import FrozenFlowPredictor
 from aobook.predictors.kalman import KalmanPredictor
 from aobook.predictors.linear import LinearPredictor
 from aobook.predictors.lstm import (
@@ -49,6 +52,7 @@ from aobook.predictors.streaming import IteratedPredictor, StreamingLSTM, predic
 __all__ = [
     "AdaptivePredictor",
     "FlopRow",
+    "FrozenFlowPredictor",
     "History",
     "IteratedPredictor",
     "KalmanPredictor",
