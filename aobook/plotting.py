@@ -29,6 +29,7 @@ __all__ = [
     "loop_color",
     "loop_style",
     "matrix_image",
+    "psf_image",
     "pupil_image",
     "set_style",
     "spot_mosaic",
@@ -442,6 +443,99 @@ def pupil_image(ax, array, label, unit, diameter, **kwargs):
     im = image(ax, array, label, unit, extent=(-half, half, -half, half), **kwargs)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
+    return im
+
+
+def psf_image(ax, psf, label, field=None, vmin=None, vmax=None, wind_direction=None, reference=None,
+              control_radius=None, colorbar=True):
+    """Show a long-exposure PSF on a log colour scale, or its ratio to another, in lambda/D.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        Axes to draw on.
+    psf : aobook.science.PSF
+        The image (in units of the diffraction-limited peak, so its colours are contrasts),
+        with its ``offsets`` (lambda/D) and ``pixel_scale``; axis 0 is y, axis 1 is x.
+    label : str
+        Title of the panel, for example ``"zero-delay, S = 0.73"``.
+    field : float, optional
+        Half-width of the field shown (lambda/D), centred on the optical axis; the whole
+        image when None.
+    vmin, vmax : float, optional
+        Colour range. For a PSF, the contrasts of the log scale (``0 < vmin < vmax``; the
+        smallest and largest pixel of the field shown when None): give two panels the same
+        range to compare them. For a ratio, the linear scale's ends (0 and 2 when None).
+    wind_direction : float, optional
+        Wind direction (deg, from +x towards +y, as :mod:`aobook.atmosphere`): drawn as an
+        arrow labelled "wind" in the lower-left corner.
+    reference : aobook.science.PSF, optional
+        Another PSF on the same grid (a zero-delay loop's): the panel shows ``psf /
+        reference`` pixel by pixel on a diverging linear scale, white at 1, where a loop's
+        extra halo stands out from the Airy rings both images share.
+    control_radius : float, optional
+        Radius (lambda/D) of the DM's control region, ``D / (2 d)`` for actuators ``d``
+        apart: drawn as a dotted circle.
+    colorbar : bool, optional
+        Draw the colour bar.
+
+    Returns
+    -------
+    matplotlib.image.AxesImage
+        The image, for example to draw one colour bar for several panels.
+
+    Raises
+    ------
+    ValueError
+        For a ``field`` that is not > 0, a ``reference`` on another grid, or a colour range
+        that is not ``vmin < vmax`` (with ``0 < vmin`` for a PSF).
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    offsets = np.asarray(psf.offsets, dtype=float)
+    half_pixel = psf.pixel_scale / 2
+    if field is None:
+        field = float(offsets[-1]) + half_pixel
+    field = float(field)
+    if not np.isfinite(field) or field <= 0:
+        raise ValueError(f"field = {field!r} lambda/D must be finite and > 0")
+    keep = np.ix_(np.abs(offsets) <= field, np.abs(offsets) <= field)
+    lo, hi = offsets[np.abs(offsets) <= field][[0, -1]] + np.array([-half_pixel, half_pixel])
+    array = np.asarray(psf.image, dtype=float)
+    if reference is None:
+        array = array[keep]
+        vmin = float(np.min(array[array > 0])) if vmin is None else float(vmin)
+        vmax = float(np.max(array)) if vmax is None else float(vmax)
+        if not 0 < vmin < vmax:
+            raise ValueError(f"the colour range vmin = {vmin!r}, vmax = {vmax!r} must have 0 < vmin < vmax")
+        im = image(ax, np.maximum(array, vmin), label, "contrast (PSF / diffraction-limited peak)",
+                   extent=(lo, hi, lo, hi), colorbar=colorbar, norm=LogNorm(vmin=vmin, vmax=vmax))
+        marks = "white"
+    else:
+        if np.shape(reference.image) != array.shape or reference.pixel_scale != psf.pixel_scale:
+            raise ValueError(f"the reference PSF's grid ({np.shape(reference.image)}, {reference.pixel_scale} "
+                             f"lambda/D) is not the PSF's ({array.shape}, {psf.pixel_scale} lambda/D)")
+        vmin, vmax = 0.0 if vmin is None else float(vmin), 2.0 if vmax is None else float(vmax)
+        if not vmin < vmax:
+            raise ValueError(f"the colour range vmin = {vmin!r}, vmax = {vmax!r} must have vmin < vmax")
+        with np.errstate(invalid="ignore", divide="ignore"):     # a dark pixel of both: NaN, left blank
+            ratio = (array / np.asarray(reference.image, dtype=float))[keep]
+        im = image(ax, ratio, label, "ratio of the images", extent=(lo, hi, lo, hi), cmap="RdBu_r",
+                   colorbar=colorbar, vmin=vmin, vmax=vmax)
+        marks = "0.2"
+    ax.set_xlabel("x [lambda/D]")
+    ax.set_ylabel("y [lambda/D]")
+    if control_radius is not None:
+        ax.add_patch(plt.Circle((0.0, 0.0), float(control_radius), fill=False, color=marks, linestyle=":",
+                                linewidth=1.0))
+    if wind_direction is not None:
+        u = np.array([np.cos(np.deg2rad(wind_direction)), np.sin(np.deg2rad(wind_direction))])
+        centre, length = np.array([-0.7, -0.7]) * field, 0.3 * field
+        ax.annotate("", xy=centre + length / 2 * u, xytext=centre - length / 2 * u,
+                    arrowprops={"arrowstyle": "->", "color": marks, "lw": 1.5})
+        ax.text(*(centre + 0.13 * field * np.array([-u[1], u[0]])), "wind", color=marks,
+                ha="center", va="center", fontsize=9)
     return im
 
 

@@ -70,3 +70,35 @@ def test_summary_curve_draws_a_stored_loop_with_its_band():
     with pytest.raises(ValueError, match="expected 4"):
         plotting.summary_curve(ax, np.arange(4), loop)
     plt.close(fig)
+
+
+def test_psf_image_shows_the_field_in_lambda_over_d_on_a_log_scale_with_the_wind():
+    from matplotlib.colors import LogNorm
+
+    from aobook import science
+
+    flat = science.psf(np.zeros((1, 112, 112)), SystemConfig(), oversampling=2)
+    fig, ax = plt.subplots()
+    im = plotting.psf_image(ax, flat, "flat", field=5.0, vmin=1e-4, vmax=1.0, wind_direction=90.0)
+    # pixels of 1/2 lambda/D: the 21 centres from -5 to 5, the extent out to their edges
+    assert im.get_array().shape == (21, 21)
+    assert np.allclose(im.get_extent(), (-5.25, 5.25, -5.25, 5.25))
+    assert isinstance(im.norm, LogNorm) and (im.norm.vmin, im.norm.vmax) == (1e-4, 1.0)
+    assert im.get_array().max() == pytest.approx(1.0) and im.get_array().min() >= 1e-4   # dark rings clipped
+    (arrow,) = [t for t in ax.texts if isinstance(t, matplotlib.text.Annotation)]
+    assert ax.get_xlabel() == "x [lambda/D]" and [t.get_text() for t in ax.texts if t is not arrow] == ["wind"]
+    (x0, y0), (x1, y1) = arrow.xyann, arrow.xy
+    assert x1 == pytest.approx(x0) and y1 > y0                      # 90 deg: the arrow points along +y
+    with pytest.raises(ValueError, match="vmin"):
+        plotting.psf_image(ax, flat, "flat", vmin=1.0, vmax=1e-3)
+    # the ratio to a reference: a PSF twice as bright is 2 everywhere, on the linear 0-2 scale
+    brighter = science.PSF(2 * flat.image, flat.oversampling, flat.wavelength, flat.diameter, 1, 0.0)
+    ratio = plotting.psf_image(ax, brighter, "ratio", field=5.0, reference=flat, control_radius=3.5)
+    assert np.allclose(ratio.get_array(), 2.0) and (ratio.norm.vmin, ratio.norm.vmax) == (0.0, 2.0)
+    assert ax.patches[-1].get_radius() == 3.5
+    coarse = science.psf(np.zeros((1, 112, 112)), SystemConfig(), oversampling=3)
+    with pytest.raises(ValueError, match="grid"):
+        plotting.psf_image(ax, flat, "ratio", reference=coarse)
+    with pytest.raises(ValueError, match="field"):
+        plotting.psf_image(ax, flat, "flat", field=0.0)
+    plt.close(fig)
