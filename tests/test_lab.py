@@ -217,7 +217,8 @@ RUN_CELLS = r"""
 })()
 """
 
-#: The code cells' execution counts and printed outputs.
+#: The code cells' execution counts and printed outputs; done once each output is rendered
+#: (the DOM can lag the model on a loaded machine).
 OUTPUTS = r"""
 ((indices) => {
   const notebook = window.jupyterapp.shell.currentWidget.content;
@@ -228,7 +229,7 @@ OUTPUTS = r"""
   });
   return JSON.stringify({cells: cells, run: window.__aobookRun,
                          done: window.__aobookRun.done
-                               && cells.every((c) => c.count && c.outputs)});
+                               && cells.every((c) => c.count && c.outputs && c.text.trim())});
 })(%s)
 """
 
