@@ -196,20 +196,14 @@ def _reproduce(args):
         raise ValueError(f"study {args.study!r} unknown; allowed: {', '.join(known)}")
     failed = []
     for name in names:
-        try:
-            study = known[name].on(args.system)
-        except ValueError as err:
-            if not args.all:
-                raise
-            print(f"{name}: not run: {err}", file=sys.stderr)
-            failed.append(name)
-            continue
+        study = known[name]
         if args.sequences is not None:
             check_protocol(args.sequences, study.n_frames, study.start_frame, study.latency_frames,
                            names=_PROTOCOL_FLAGS)
             study = dataclasses.replace(study, n_sequences=args.sequences)
         save = args.save if args.save and not args.all else None
         try:
+            study = study.on(args.system)
             # the whole study's command, without --scenario: a part computes its scenarios exactly as
             # the whole run does (same seeds), so that command regenerates the file the parts wrote
             command = "python -m aobook reproduce " + " ".join(_without_option(args.argv, "--scenario"))

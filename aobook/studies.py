@@ -58,6 +58,17 @@ _REFERENCE_LOOPS = ("zero-delay", "delayed")
 _RERUN_TOLERANCE = 1e-6
 
 
+def _definition(obj, added):
+    """A dataclass as a JSON-serialisable dictionary, without the ``added`` fields that hold their defaults.
+
+    Fields added after results were first stored are left out while they hold their
+    defaults, so that the stored definitions, which results are matched on, still match.
+    """
+    defaults = {f.name: f.default for f in dataclasses.fields(obj) if f.name in added}
+    return {key: value for key, value in jsonable(dataclasses.asdict(obj)).items()
+            if not (key in defaults and getattr(obj, key) == defaults[key])}
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One test atmosphere of a study.
@@ -103,8 +114,7 @@ class Scenario:
 
         The entries stored before ``boiling`` existed thus still match.
         """
-        out = jsonable(dataclasses.asdict(self))
-        return {key: value for key, value in out.items() if not (key == "boiling" and value is None)}
+        return _definition(self, added=("boiling",))
 
     def layer_profile(self, r0):
         """The :class:`~aobook.atmosphere.LayerProfile` of this scenario at Fried parameter ``r0`` (m)."""
@@ -224,10 +234,8 @@ class Study:
         are matched on this definition, hold as they were written before it existed; each
         scenario is its :meth:`Scenario.definition`.
         """
-        out = jsonable(dataclasses.asdict(self))
+        out = _definition(self, added=("system",))
         out["scenarios"] = [scenario.definition() for scenario in self.scenarios]
-        if self.system == "default":
-            del out["system"]
         return out
 
     @property
@@ -654,9 +662,7 @@ class ClosedLoopScenario:
 
     def definition(self):
         """The scenario as its results entry records it (the gain overrides only where set)."""
-        out = jsonable(dataclasses.asdict(self))
-        return {key: value for key, value in out.items()
-                if not (key in ("integrator_gains", "polc_gains") and value is None)}
+        return _definition(self, added=("integrator_gains", "polc_gains"))
 
     def layer_profile(self, r0):
         """The single layer of the test at Fried parameter ``r0`` (m)."""
@@ -878,7 +884,6 @@ def _closed_loop_study():
 
 #: The closed-loop study, beyond the paper (its section 5 names closed loop as its limit).
 CLOSED_LOOP = _closed_loop_study()
-
 
 
 def all_studies():

@@ -5,22 +5,12 @@ import dataclasses
 import numpy as np
 import pytest
 
+from test_atmosphere import L0, PIXEL, R0, _structure_function
+
 from aobook import atmosphere as at
 from aobook.config import SystemConfig
 
-PIXEL = 0.0375  # m
-R0, L0 = 0.16, 25.0
 FRAME_RATE = 150.0  # Hz
-
-
-def _structure_function(screens, separations):
-    """Mean of D along x and y, over all pixel pairs of every screen (rad^2)."""
-    d = []
-    for k in separations:
-        dx = np.mean((screens[:, :, k:] - screens[:, :, :-k]) ** 2)
-        dy = np.mean((screens[:, k:] - screens[:, :-k]) ** 2)
-        d.append(0.5 * (dx + dy))
-    return np.array(d)
 
 
 @pytest.mark.parametrize("alpha, boiling_time", [(0.7, None), (1.0, 0.05)])

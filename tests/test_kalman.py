@@ -6,7 +6,7 @@ import pytest
 from aobook.atmosphere import phase_frames, single_layer
 from aobook.config import SystemConfig
 from aobook.predictors import KalmanPredictor, predict_sequences
-from aobook.predictors.kalman import ar2_from_autocovariance
+from aobook.predictors.kalman import ar2_from_autocovariance, kalman_gains
 from aobook.wfs import slope_noise_covariance
 
 #: Three AR(2) modes: (phi1, phi2, q), each stationary, of clearly different variances.
@@ -72,8 +72,6 @@ def test_the_prediction_error_is_the_riccati_equations(latency):
 
 def _steady_prior(kalman):
     """The one-step prior covariance of each mode at the steady state (the Riccati fixed point)."""
-    from aobook.predictors.kalman import kalman_gains
-
     g0, g1, _ = _autocovariance(kalman.phi1, kalman.phi2, kalman.q)
     prior = np.stack([np.stack([g0, g1], -1), np.stack([g1, g0], -1)], -2)
     gains, predicted = kalman_gains(kalman.phi1, kalman.phi2, kalman.q, kalman.r, prior, 2000)
