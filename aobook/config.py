@@ -338,15 +338,16 @@ class SystemConfig:
           plain centre of gravity at a threshold of 0;
         - ``photometry = "soapy"`` (Soapy's sharing of the pupil's photons);
         - ``dm_influence = "soapy-piezo"`` (Soapy's ``Piezo`` DM, which the paper's
-          "8 x 8 piezo" names, with a 3% wider actuator pitch than Soapy 0.15.0's:
-          :func:`aobook.dm.soapy_piezo_influence`);
-        - ``svd_conditioning = 0.011``: fitted to the paper's level, not known. The paper
+          "8 x 8 piezo" names: :func:`aobook.dm.soapy_piezo_influence`);
+        - ``svd_conditioning = 0.0167``: fitted to the paper's level, not known. The paper
           does not state it, and Soapy's default of 0 keeps the DM's unseen modes (a WFE
-          of about 3e4 nm). Any value in (0.0096, 0.0126] keeps the same 56 of the Piezo
-          DM's 64 modes (the next singular values down are 0.0096, twice, and up 0.0126,
-          0.0218); 0.011 is the middle of that gap, so the preset does not hang on where
-          in it the value falls. The variants "preset, 55 modes" and "preset, 51 modes"
-          of ``python -m aobook.presets`` show how much the figures hang on the modes.
+          of about 3e4 nm). Any value in (0.0148, 0.0189] keeps the same 56 of the Piezo
+          DM's 64 modes (the next singular values down are 0.0148, twice, and up 0.0189,
+          0.0325); 0.0167 is the geometric middle of that gap, so the preset does not hang
+          on where in it the value falls. Of the gaps, this one brings the paper's four
+          figures nearest (each within 4%); the variants "preset, 55 modes", "preset,
+          58 modes" and "preset, 59 modes" of ``python -m aobook.presets`` show how much
+          the figures hang on the modes.
 
         Everything else is the default system, the 20 rad calibration poke included.
         ``python -m aobook.presets`` measures each factor, one at a time, on the same
@@ -380,7 +381,7 @@ ADDED_FIELDS = {f.name: f.default for f in dataclasses.fields(SystemConfig)
 
 #: The fields of :meth:`SystemConfig.paper` that differ from the default system.
 PAPER_PRESET = {"threshold": 0.0, "keep_negative_pixels": True, "photometry": "soapy",
-                "dm_influence": "soapy-piezo", "svd_conditioning": 0.011}
+                "dm_influence": "soapy-piezo", "svd_conditioning": 0.0167}
 
 #: Named systems: ``--system NAME`` on the command line.
 SYSTEMS = {"default": SystemConfig, "paper": SystemConfig.paper}

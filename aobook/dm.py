@@ -31,20 +31,16 @@ def soapy_piezo_influence(config, order=SOAPY_PIEZO_ORDER):
     """Influence functions of Soapy's ``Piezo`` DM on the pupil grid.
 
     As ``soapy.DM.Piezo.makeIMatShapes``: the DM spans the pupil plus one actuator pitch
-    on each side, ``n_dm = n_pupil + 2 round(n_pupil / (n_act - 1))`` elements; each
+    on each side, ``n_dm = n_pupil + 2 round(n_pupil / n_act)`` elements; each
     influence function is a grid of ``(n_act + 2)^2`` nodes, 1 at the poked actuator and
     0 elsewhere, interpolated by ``scipy.interpolate.RectBivariateSpline`` of degree
     ``order`` at ``linspace(0, n_act + 1, n_dm)`` along each axis, with its mean over the
     ``n_dm x n_dm`` elements removed, and cut to the pupil. The actuators sit
-    ``(n_dm - 1) / (n_act + 1)`` elements apart (15.9 pixels, 0.596 m, for the default
-    grid), the outer ones 0.4 pixel inside the pupil edge. An interpolating spline is 0
+    ``(n_dm - 1) / (n_act + 1)`` elements apart (15.4 pixels, 0.579 m, for the default
+    grid), the outer ones 1.9 pixels inside the pupil edge. An interpolating spline is 0
     at the neighbouring actuators and has negative side lobes, unlike the Gaussian.
-
-    One difference from Soapy 0.15.0 is known: its ``Piezo`` pads by
-    ``round(n_pupil / n_act)`` elements (``spcing = nx_dm_elements / nxActuators``), 14
-    for the default grid, not 16, so its actuators sit 15.4 pixels apart. Its singular
-    values differ accordingly: the conditioning that keeps 56 modes here keeps 59 there
-    (``python benchmarks/soapy_loop.py --part preset``, ``data/results/soapy-loop.json``).
+    ``tests/test_dm_loop.py`` checks the functions against Soapy 0.15.0's own where its
+    virtual environment is installed (``benchmarks/requirements-soapy.txt``).
 
     Parameters
     ----------
@@ -63,7 +59,7 @@ def soapy_piezo_influence(config, order=SOAPY_PIEZO_ORDER):
     if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or not 1 <= order <= 5:
         raise ValueError(f"order = {order!r} must be an integer spline degree in [1, 5]")
     n_act, n = config.n_actuators_across, config.n_pupil
-    pad = int(round(n / (n_act - 1)))
+    pad = int(round(n / n_act))  # Soapy's round(spcing), spcing = nx_dm_elements / nxActuators
     n_dm = n + 2 * pad
     coords = np.linspace(0, n_act + 1, n_dm)  # node coordinate of each DM element
     nodes = np.arange(n_act + 2)

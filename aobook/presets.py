@@ -165,20 +165,24 @@ VARIANTS = (
             "The paper's '8 x 8 piezo' is Soapy's Piezo DM (read in soapy/DM.py; interpOrder 2, Soapy's default). "
             "At the default conditioning of 0.05 it keeps 51 modes.", adopted=True),
     Variant("paper preset", "paper", {},
-            "SystemConfig.paper(): the above with svd_conditioning 0.011 (56 modes). The conditioning is fitted to the "
-            "paper's level: the paper does not state it and Soapy's default of 0 is unusable.", adopted=True),
-    Variant("preset, Gaussian DM", "paper", {"dm_influence": "gaussian"},
-            "aobook's Gaussian influence functions (coupling 0.3); conditioning 0.011 keeps 56 of its modes too."),
+            "SystemConfig.paper(): the above with svd_conditioning 0.0167 (56 modes). The conditioning is fitted to "
+            "the paper's level: the paper does not state it and Soapy's default of 0 is unusable.", adopted=True),
+    Variant("preset, Gaussian DM", "paper", {"dm_influence": "gaussian", "svd_conditioning": 0.011},
+            "aobook's Gaussian influence functions (coupling 0.3), with conditioning 0.011 to keep 56 of its modes, "
+            "as many as the preset keeps of the Piezo DM's."),
     Variant("preset, aobook photometry", "paper", {"photometry": "subaperture"},
             "Each subaperture gets 480 photons times its illuminated fraction (DESIGN.md)."),
     Variant("preset, negative pixels zeroed", "paper", {"keep_negative_pixels": False},
             "aobook's TCoG at threshold 0."),
     Variant("preset, threshold 0.1", "paper", {"threshold": 0.1},
             "Table 1's threshold with the preset's other choices."),
-    Variant("preset, 55 modes", "paper", {"svd_conditioning": 0.016},
-            "Conditioning 0.016 (any value in 0.0126-0.0218 keeps the same 55 modes)."),
-    Variant("preset, 51 modes", "paper", {"svd_conditioning": 0.03},
-            "Conditioning 0.03, as in a run of stock Soapy 0.15.0 with a 500 nm poke (51 modes)."),
+    Variant("preset, 55 modes", "paper", {"svd_conditioning": 0.03},
+            "Conditioning 0.03, as in a run of stock Soapy 0.15.0 with a 500 nm poke (any value in 0.0189-0.0325 keeps "
+            "the same 55 modes)."),
+    Variant("preset, 58 modes", "paper", {"svd_conditioning": 0.0134},
+            "Conditioning 0.0134 (any value in 0.0122-0.0148 keeps the same 58 modes)."),
+    Variant("preset, 59 modes", "paper", {"svd_conditioning": 0.0042},
+            "Conditioning 0.0042 (any value in 0.0014-0.0122 keeps the same 59 modes)."),
     Variant("preset, 500 nm poke", "paper", {"calibration_poke": 500.0 / _NM_PER_RAD},
             "A 500 nm (6.28 rad) poke, as in a run of stock Soapy 0.15.0; assumed: the paper does not state it."),
     Variant("preset, 10 nm poke", "paper", {"calibration_poke": _SOAPY_POKE_NM / _NM_PER_RAD},

@@ -9,18 +9,18 @@ Prints ratios, asserts nothing. Run from the repository root::
 Streaming: microseconds per frame at batch 1 on the CPU for the fused
 :class:`aobook.predictors.StreamingLSTM` (its matrix products through torch or NumPy,
 and its torch backend), for ``torch.lstm_cell`` and for ``torch.nn.LSTM`` called once
-per frame with its state carried over, and for the predictors that are not networks, all in the same run: the linear (LMMSE or
-EOF) filter :class:`aobook.predictors.LinearPredictor` at the history lengths its
+per frame with its state carried over, and for the predictors that are not networks, all
+in the same run: the linear (LMMSE or EOF) filter :class:`aobook.predictors.LinearPredictor` at the history lengths its
 validation split usually picks, the :class:`aobook.predictors.AdaptivePredictor` that
 learns on the sequence (its solve amortised), and a 24-filter
 :class:`aobook.predictors.PredictorBank`; against the 6.67 ms frame period at 150 Hz.
 
 Training: samples per second (best and median of chunks of batches) of forward,
 backward and Adam step on random data of the paper's shape (29 frames of 72 slopes), at
-batch 128 and 512, with the loss on the last output and on every step; the FLOP/s this achieves, counting a training step as 3 times
-the paper's forward FLOP (Table 2 per frame, times 29 frames; backward ~ 2 x forward);
-and the time of one epoch and of a whole regime at the paper's size (200,000 samples,
-90% trained on, 10% validated).
+batch 128 and 512, with the loss on the last output and on every step; the FLOP/s this
+achieves, counting a training step as 3 times the paper's forward FLOP (Table 2 per
+frame, times 29 frames; backward ~ 2 x forward); and the time of one epoch and of a
+whole regime at the paper's size (200,000 samples, 90% trained on, 10% validated).
 
 On a machine shared with other jobs, compare ``--threads 1`` with ``--threads 2``: torch's
 OpenMP threads degrade badly when the cores are oversubscribed, so one thread is often

@@ -30,13 +30,9 @@ own ``Piezo`` DM, ``centThreshold`` 0 (aotools' plain centre of gravity, negativ
 kept), its own photometry, the 20 rad poke and the preset's ``svd_conditioning`` for the
 MVM reconstructor, which Soapy reads as aobook does (a fraction of the largest singular
 value: ``numpy.linalg.pinv``'s ``rcond``), so it is passed as it is; aobook with
-``SystemConfig.paper``. Two more Soapy loops measure the DM's share of any difference:
-Soapy with aobook's ``"soapy-piezo"`` influence functions as ``CustomShapes`` (aobook pads
-its Piezo grid by ``round(n_pupil / (n_act - 1))`` = 16 pixels, Soapy's ``Piezo`` by
-``round(n_pupil / n_act)`` = 14, so Soapy's actuators are 15.4 pixels apart, not 15.9),
-and Soapy's ``Piezo`` keeping as many modes as aobook's loop does (the same conditioning
-keeps a different number of the two DMs' modes). Each run records the modes its
-reconstructor keeps and the conditioning that kept them.
+``SystemConfig.paper``, whose ``"soapy-piezo"`` influence functions are Soapy's own
+(``tests/test_dm_loop.py`` checks them against Soapy's to 1e-5). Each run records the modes
+its reconstructor keeps and the conditioning that kept them.
 
 The two simulators draw different phase screens and noise, so their means differ by
 sampling as well: each is given with its standard error over sequences.
@@ -86,12 +82,6 @@ AOBOOK_POKES = (20.0, 1.0, SOAPY_DEFAULT_POKE_NM / rad_to_nm)
 SOAPY_POKES = (SOAPY_DEFAULT_POKE_NM / rad_to_nm, 20.0)
 #: The parts of the benchmark (``--part``).
 PARTS = ("pokes", "preset")
-#: The preset part's Soapy loops: run name -> (DM, modes). DM ``"Piezo"``: Soapy's own;
-#: ``"aobook"``: aobook's influence functions of the same system as ``CustomShapes``. Modes
-#: ``"conditioning"``: those the preset's ``svd_conditioning`` keeps; ``"aobook"``: as many
-#: as aobook's loop keeps.
-PRESET_SOAPY_LOOPS = {"soapy": ("Piezo", "conditioning"), "soapy, aobook's DM": ("aobook", "conditioning"),
-                      "soapy, aobook's modes": ("Piezo", "aobook")}
 
 
 def summary(wfe, start_frame):
@@ -153,14 +143,12 @@ def part_record(old, part, definition):
     return {**old, "preset": section}, section
 
 
-def soapy_command(config, profile, magnitude, poke_nm, n_sequences, n_frames, influence, out, seed,
-                  n_modes=None):
+def soapy_command(config, profile, magnitude, poke_nm, n_sequences, n_frames, influence, out, seed):
     """Worker command line for one magnitude and poke, from aobook's configuration.
 
     ``influence`` is the .npy file of the DM's influence functions, loaded into Soapy as
     ``CustomShapes``; ``None`` runs Soapy's own ``Piezo`` DM, which needs
-    ``config.dm_influence = "soapy-piezo"``. ``n_modes`` keeps that many modes in the
-    reconstructor instead of ``config.svd_conditioning``.
+    ``config.dm_influence = "soapy-piezo"``.
     """
     if len(profile.fractions) != 1:
         raise ValueError(f"the Soapy loop takes one layer, got {len(profile.fractions)}")
@@ -178,7 +166,6 @@ def soapy_command(config, profile, magnitude, poke_nm, n_sequences, n_frames, in
         "--wavelength": config.wfs_wavelength, "--magnitude": magnitude, "--zero-point": config.zero_point,
         "--read-noise": config.read_noise, "--threshold": config.threshold, "--r0": profile.r0,
         "--L0": profile.L0, "--wind-speed": profile.wind_speeds[0], "--frame-rate": config.frame_rate,
-        **({} if n_modes is None else {"--n-modes": n_modes}),
     }
     return [str(SOAPY_PYTHON), str(SOAPY_WORKER)] + [str(x) for kv in args.items() for x in kv]
 
@@ -218,7 +205,7 @@ def main():
     else:
         preset = scenario(MAGNITUDES[0], "paper")[1]
         definition.update(system="paper", poke_rad=preset.calibration_poke,
-                          svd_conditioning=preset.svd_conditioning, soapy_loops=list(PRESET_SOAPY_LOOPS))
+                          svd_conditioning=preset.svd_conditioning)
     definition.update(soapy_sequences=args.soapy_sequences, aobook_sequences=args.aobook_sequences)
     record, section = part_record(json.loads(args.save.read_text()) if args.save.exists() else {},
                                   args.part, definition)
@@ -236,24 +223,20 @@ def main():
     influence = work / "influence.npy"  # the DM does not depend on the magnitude
     np.save(influence, DeformableMirror(scenario(MAGNITUDES[0], system)[1]).influence)
     if args.part == "pokes":
-        soapy_loops = [(f"soapy / magnitude {m:g} / poke {poke:.4g}", m, poke, influence, None)
+        soapy_loops = [(f"soapy / magnitude {m:g} / poke {poke:.4g}", m, poke, influence)
                        for m in MAGNITUDES for poke in SOAPY_POKES]
         aobook_loops = [(f"aobook / magnitude {m:g} / poke {poke:.4g}", m, poke)
                         for m in MAGNITUDES for poke in AOBOOK_POKES]
     else:
-        # the modes aobook's preset keeps (its interaction matrix does not depend on the magnitude)
-        aobook_modes = OpenLoopAO(scenario(MAGNITUDES[0], system)[1]).n_modes
-        soapy_loops = [(f"{name} / magnitude {m:g}", m, definition["poke_rad"], influence if dm == "aobook" else None,
-                        aobook_modes if modes == "aobook" else None)
-                       for m in MAGNITUDES for name, (dm, modes) in PRESET_SOAPY_LOOPS.items()]
+        soapy_loops = [(f"soapy / magnitude {m:g}", m, definition["poke_rad"], None) for m in MAGNITUDES]
         aobook_loops = [(f"aobook / magnitude {m:g}", m, definition["poke_rad"]) for m in MAGNITUDES]
     jobs = []
-    for key, magnitude, poke, dm, n_modes in soapy_loops:
+    for key, magnitude, poke, dm in soapy_loops:
         if key not in section["runs"]:
             _, config, profile = scenario(magnitude, system)
             out = work / f"soapy-{len(jobs)}.json"
             jobs.append((key, soapy_command(config, profile, magnitude, poke * rad_to_nm, args.soapy_sequences,
-                                            study.n_frames, dm, out, study.seed, n_modes), work / f"{out.stem}.log"))
+                                            study.n_frames, dm, out, study.seed), work / f"{out.stem}.log"))
     print(f"{len(jobs)} Soapy runs of {args.soapy_sequences} sequences; logs in {work}", flush=True)
 
     def soapy_part(job):
@@ -319,9 +302,9 @@ def print_table(record):
 
 
 def print_preset_table(part):
-    """The preset's loops in Soapy (its own, with aobook's DM, with aobook's modes) and aobook, beside the paper."""
+    """The preset's loop in Soapy and in aobook, beside the paper."""
     runs, paper = part["runs"], paper_figures()
-    names = [*PRESET_SOAPY_LOOPS, "aobook"]
+    names = ["soapy", "aobook"]
 
     def cell(name, magnitude, latency):
         run = runs.get(f"{name} / magnitude {magnitude:g}")

@@ -13,9 +13,7 @@ its geometry are the same in both simulators, or Soapy's own ``Piezo`` DM
 everything else is Soapy's. The reconstructor (``MVM``) inverts the interaction matrix
 with ``numpy.linalg.pinv(imat, svdConditioning)``, which drops the singular values at or
 below ``svdConditioning`` times the largest: aobook's ``svd_conditioning``, relative to
-the largest as well. ``--n-modes N`` keeps the N largest modes instead, with the
-conditioning set to the geometric mean of the N-th and (N+1)-th relative singular
-values. The loop gain is 1 (Soapy's default of 0.6
+the largest as well. The loop gain is 1 (Soapy's default of 0.6
 would low-pass the open-loop commands; aobook applies the reconstruction as it is), and
 the interaction matrix is poked without WFS noise, as aobook's is.
 
@@ -34,6 +32,12 @@ skips that readout: it returns zero slopes, so the next frame goes uncorrected, 
 readout after it sums two exposures.
 This worker reads the WFS at every frame (``wfs.frame(..., read=True)``), and the check
 stays below iteration 48.
+
+``--dump-influence FILE`` writes the influence functions of Soapy's DM instead of running a
+loop: Soapy's ``iMatShapes`` over its ``iMatValue`` (each function 1 at its actuator's
+node before its mean is removed), cut to the pupil, shape (n_act, n, n), so that
+``tests/test_dm_loop.py`` can check aobook's :func:`aobook.dm.soapy_piezo_influence`
+against them.
 
 Not importable from the main venv (it needs Soapy).
 """
@@ -86,11 +90,7 @@ def loop_config(args, shapes_file, poke_nm):
 
 
 def make_sim(args, shapes_file, poke_nm):
-    """An initialised ``soapy.Sim`` with its interaction and control matrices made.
-
-    With ``args.n_modes``, the control matrix is made again with the conditioning that keeps
-    that many modes (module docstring).
-    """
+    """An initialised ``soapy.Sim`` with its interaction and control matrices made."""
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
         yaml.safe_dump(loop_config(args, shapes_file, poke_nm), fh)
         path = fh.name
@@ -100,14 +100,23 @@ def make_sim(args, shapes_file, poke_nm):
     finally:
         os.unlink(path)
     sim.makeIMat(forceNew=True)
-    if args.n_modes is not None:
-        singular = np.linalg.svd(sim.recon.interaction_matrix, compute_uv=False)
-        if not 1 <= args.n_modes < len(singular):
-            raise SystemExit(f"--n-modes = {args.n_modes} must be 1 to {len(singular) - 1}")
-        relative = singular / singular[0]
-        sim.recon.config.svdConditioning = float(np.sqrt(relative[args.n_modes - 1] * relative[args.n_modes]))
-        sim.recon.calcCMat()
     return sim
+
+
+def dump_influence(args, path):
+    """Write Soapy's influence functions, cut to the pupil, to ``path`` (module docstring)."""
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
+        yaml.safe_dump(loop_config(args, None, 1.0), fh)
+        config = fh.name
+    try:
+        sim = simulation.Sim(config)
+        sim.aoinit()
+    finally:
+        os.unlink(config)
+    dm = sim.dms[0]
+    shapes = np.asarray(dm.iMatShapes, np.float64) / dm.config.iMatValue
+    n, start = args.pupil_size, (shapes.shape[-1] - args.pupil_size) // 2
+    np.save(path, shapes[:, start:start + n, start:start + n].astype(np.float32))
 
 
 def reset(sim, seed):
@@ -171,6 +180,7 @@ def main():
     p.add_argument("--dm-type", choices=("CustomShapes", "Piezo"), default="CustomShapes",
                    help="Soapy DM: aobook's influence functions (--influence) or Soapy's own Piezo")
     p.add_argument("--influence", help="aobook's influence functions, .npy (n_act, n, n), for CustomShapes")
+    p.add_argument("--dump-influence", help="write the DM's influence functions (.npy) and run no loop")
     p.add_argument("--pokes-nm", type=float, nargs="+", required=True,
                    help="interaction-matrix poke amplitudes, nm of optical path at the actuator")
     p.add_argument("--sequences", type=int, default=20)
@@ -179,7 +189,6 @@ def main():
     p.add_argument("--check-frames", type=int, default=0)
     p.add_argument("--n-actuators", type=int, default=64, help="in all (a square number for Piezo)")
     p.add_argument("--svd-conditioning", type=float, default=0.05)
-    p.add_argument("--n-modes", type=int, help="modes to keep, instead of --svd-conditioning")
     add_system_arguments(p)  # the WFS and atmosphere, as benchmarks/soapy_worker.py takes them
     args = p.parse_args()
     args.warmup = 0
@@ -191,6 +200,11 @@ def main():
         raise SystemExit("--influence is needed with --dm-type CustomShapes, and only with it")
     if args.dm_type == "Piezo" and round(args.n_actuators ** 0.5) ** 2 != args.n_actuators:
         raise SystemExit(f"--n-actuators = {args.n_actuators} must be a square for the Piezo DM")
+    if args.dump_influence:
+        if args.dm_type != "Piezo":
+            raise SystemExit("--dump-influence takes --dm-type Piezo")
+        dump_influence(args, args.dump_influence)
+        return 0
     shapes_file = None
     if args.influence is not None:
         with tempfile.NamedTemporaryFile(suffix=".fits", delete=False) as fh:

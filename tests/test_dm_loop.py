@@ -1,14 +1,20 @@
 """DM fitting, interaction and control matrices, and the latency loops."""
 
+import subprocess
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from aobook import atmosphere as at
 from aobook import loop as L
 from aobook.config import SystemConfig
+from aobook.dm import soapy_piezo_influence
 from aobook.wfs import ShackHartmann
 
 CONFIG = SystemConfig()
+ROOT = Path(__file__).resolve().parent.parent
+SOAPY_PYTHON = ROOT / "benchmarks" / ".venv-soapy" / "bin" / "python"
 
 
 @pytest.fixture(scope="module")
@@ -25,6 +31,42 @@ def test_influence_functions(system):
     r = np.hypot(x[None, :] - ax, x[:, None] - ay)
     expected = CONFIG.dm_coupling ** ((r / dm.pitch) ** 2)
     assert np.allclose(dm.surface(np.eye(64)[27]), expected, atol=1e-6)
+
+
+def test_soapys_piezo_dm_geometry():
+    config = SystemConfig.paper()
+    influence, positions = soapy_piezo_influence(config)
+    n, n_act = config.n_pupil, config.n_actuators_across
+    # Soapy pads the DM by round(n / n_act) elements a side and spaces n_act + 2 nodes over it
+    pitch = (n + 2 * round(n / n_act) - 1) / (n_act + 1) * config.pixel_scale
+    xs = positions[:n_act, 0]
+    assert np.allclose(np.diff(xs), pitch) and pitch == pytest.approx(0.579, abs=1e-3)
+    assert np.allclose(xs, -xs[::-1]) and np.allclose(positions[::n_act, 1], xs)
+    grid = influence.reshape(n_act, n_act, n, n)
+    # the cut to the pupil is centred: a mirrored actuator has the mirrored function
+    assert np.allclose(grid[:, ::-1], grid[:, :, :, ::-1], atol=1e-6)
+    assert np.allclose(grid[::-1], grid[:, :, ::-1], atol=1e-6)
+    # each function peaks at its actuator (within a pixel), 1 there before its mean is removed
+    x = (np.arange(n) + 0.5) * config.pixel_scale - config.telescope_diameter / 2
+    for k in (9, 27, 36, 54):
+        iy, ix = np.unravel_index(np.argmax(influence[k]), (n, n))
+        assert abs(x[ix] - positions[k, 0]) <= config.pixel_scale and abs(x[iy] - positions[k, 1]) <= config.pixel_scale
+        assert influence[k].max() == pytest.approx(1.0, abs=0.05)
+
+
+@pytest.mark.skipif(not SOAPY_PYTHON.exists(), reason="Soapy's virtual environment (benchmarks/.venv-soapy) "
+                    "is not installed")
+def test_soapys_piezo_dm_is_soapys_own(tmp_path):
+    config = SystemConfig.paper()
+    out = tmp_path / "soapy-influence.npy"
+    cmd = [str(SOAPY_PYTHON), str(ROOT / "benchmarks" / "soapy_loop_worker.py"), "--out", str(tmp_path / "x.json"),
+           "--dump-influence", str(out), "--dm-type", "Piezo", "--pokes-nm", "1",
+           "--n-actuators", str(config.n_actuators_across ** 2), "--pupil-size", str(config.n_pupil),
+           "--diameter", str(config.telescope_diameter), "--obscuration", str(config.central_obscuration),
+           "--n-subaps", str(config.n_subaps_across)]
+    subprocess.run(cmd, check=True, capture_output=True, cwd=tmp_path, timeout=300)
+    influence, _ = soapy_piezo_influence(config)
+    assert np.abs(np.load(out) - influence).max() < 1e-5
 
 
 def test_control_matrix_inverts_the_interaction_matrix(system):

@@ -70,7 +70,7 @@ def test_the_preset_is_soapys_system_and_refuses_bad_fields_by_name():
     assert np.allclose(share, share[0], rtol=1e-5)
     # the fitted conditioning sits inside a gap of the Piezo DM's singular values: 56 modes
     # anywhere in it, at both magnitudes (the interaction matrix is noise-free)
-    for cond in (0.0100, PAPER_PRESET["svd_conditioning"], 0.0125):
+    for cond in (0.0150, PAPER_PRESET["svd_conditioning"], 0.0188):
         assert OpenLoopAO(SystemConfig.paper(svd_conditioning=cond)).n_modes == 56
 
 

@@ -62,15 +62,15 @@ def test_the_preset_worker_gets_soapys_piezo_dm_its_threshold_conditioning_and_p
     cmd = soapy_loop.soapy_command(config, profile, 6.0, config.calibration_poke * rad_to_nm, 3, study.n_frames,
                                    None, tmp_path / "out.json", study.seed)
     args = dict(zip(cmd[2::2], cmd[3::2]))
-    assert args["--dm-type"] == "Piezo" and "--influence" not in args and "--n-modes" not in args
+    assert args["--dm-type"] == "Piezo" and "--influence" not in args
     assert float(args["--threshold"]) == 0.0
     # Soapy's svdConditioning is relative to the largest singular value, as aobook's is: passed as it is
     assert float(args["--svd-conditioning"]) == config.svd_conditioning
     assert float(args["--pokes-nm"]) == pytest.approx(20.0 * 500.0 / (2 * np.pi))
     custom = soapy_loop.soapy_command(config, profile, 6.0, 10.0, 3, study.n_frames, tmp_path / "i.npy",
-                                      tmp_path / "out.json", study.seed, n_modes=56)
+                                      tmp_path / "out.json", study.seed)
     args = dict(zip(custom[2::2], custom[3::2]))
-    assert args["--dm-type"] == "CustomShapes" and int(args["--n-modes"]) == 56
+    assert args["--dm-type"] == "CustomShapes" and args["--influence"] == str(tmp_path / "i.npy")
 
 
 def test_soapys_piezo_dm_is_refused_for_the_gaussian_dm(soapy_loop, tmp_path):
