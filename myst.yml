@@ -59,6 +59,7 @@ project:
     - file: book/two-frame-latency.md
     - file: book/closed-loop.md
     - file: book/linear-predictors.md
+    - file: book/conditions.md
     - file: book/reproduction.md
 site:
   # Jupyter Book 2's theme is fetched from the network at build time. Offline, the

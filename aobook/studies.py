@@ -95,6 +95,13 @@ class Scenario:
     boiling : float, optional
         Boiling rate of every layer, the per-frame autoregressive coefficient in (0, 1]
         of each Fourier mode (:class:`~aobook.atmosphere.LayerProfile`); None: frozen flow.
+    boiling_time : float, optional
+        Boiling time of every layer's outer-scale mode (s), smaller eddies boiling faster
+        (:func:`~aobook.atmosphere.boiling_coefficient`); None: no such boiling.
+    r0 : float, optional
+        Fried parameter of this scenario's atmosphere (m at 500 nm); the study's when None.
+    L0 : float
+        Outer scale (m).
     """
 
     name: str
@@ -108,28 +115,37 @@ class Scenario:
     magnitude: float | None = None
     noise: bool = True
     boiling: float | None = None
+    boiling_time: float | None = None
+    r0: float | None = None
+    L0: float = 25.0
 
     def definition(self):
-        """The scenario as its results entry records it: ``boiling`` only where set.
+        """The scenario as its results entry records it: the fields added after ``noise`` only where set.
 
-        The entries stored before ``boiling`` existed thus still match.
+        The entries stored before these fields existed thus still match.
         """
-        return _definition(self, added=("boiling",))
+        return _definition(self, added=("boiling", "boiling_time", "r0", "L0"))
 
     def layer_profile(self, r0):
-        """The :class:`~aobook.atmosphere.LayerProfile` of this scenario at Fried parameter ``r0`` (m)."""
-        profile = self._frozen_profile(r0)
-        return profile if self.boiling is None else dataclasses.replace(profile, boiling=self.boiling)
+        """The :class:`~aobook.atmosphere.LayerProfile` of this scenario; ``r0`` (m) is the study's.
+
+        The scenario's own ``r0``, where it has one, takes its place.
+        """
+        profile = self._frozen_profile(r0 if self.r0 is None else self.r0)
+        layers = profile.n_layers
+        return dataclasses.replace(
+            profile, boiling=None if self.boiling is None else (self.boiling,) * layers,
+            boiling_time=None if self.boiling_time is None else (self.boiling_time,) * layers)
 
     def _frozen_profile(self, r0):
         """The profile's layers and winds, before any boiling."""
         if self.profile == "single":
-            return single_layer(r0=r0, wind_speed=self.wind_speed, wind_direction=self.wind_direction)
+            return single_layer(r0=r0, L0=self.L0, wind_speed=self.wind_speed, wind_direction=self.wind_direction)
         if self.profile == "four-layer":
-            return four_layer_profile(same_direction=self.same_direction, r0=r0)
+            return four_layer_profile(same_direction=self.same_direction, r0=r0, L0=self.L0)
         if self.profile == "eso35":
             directions = (0.0,) * 35 if self.same_direction else None
-            return eso35_profile(r0=r0, wind_directions=directions, seed=self.profile_seed)
+            return eso35_profile(r0=r0, L0=self.L0, wind_directions=directions, seed=self.profile_seed)
         raise ValueError(f"profile = {self.profile!r}; allowed: 'single', 'four-layer', 'eso35'")
 
     def winds(self, n_sequences, n_frames):
@@ -886,6 +902,33 @@ def _closed_loop_study():
 CLOSED_LOOP = _closed_loop_study()
 
 
+#: The conditions study's boiling: rates (per-frame coefficient of every Fourier mode)
+#: and boiling times (s, of the outer-scale mode, smaller eddies faster); and the values
+#: of each training condition it moves away from, one at a time, from the training
+#: atmosphere: one frozen-flow layer of r0 = 0.16 m and L0 = 25 m at 15 m/s.
+CONDITION_BOILING = (0.999, 0.99, 0.97, 0.95)
+CONDITION_BOILING_TIMES = (10.0, 1.0)
+CONDITION_WINDS = (5.0, 10.0, 20.0, 25.0)
+CONDITION_R0 = (0.08, 0.12, 0.22, 0.30)
+CONDITION_L0 = (10.0, 50.0, 100.0)
+
+#: The conditions a telescope meets beyond the paper's tests, which its section 1 claims the
+#: LSTM is robust to: boiling turbulence, and the wind, seeing and outer scale moved one at a
+#: time out of the training set's (the guide star's magnitude is ``guide-star-snr``'s sweep,
+#: the profile ``multi-layer``'s).
+CONDITIONS = Study(
+    "conditions", "1", magnitude=10.0, r0=0.16, start_frame=20, n_sequences=300, n_fit=300,
+    scenarios=(Scenario("frozen flow"),)
+    + tuple(Scenario(f"boiling {alpha:g}", boiling=alpha) for alpha in CONDITION_BOILING)
+    + tuple(Scenario(f"boiling time {tau:g} s", boiling_time=tau) for tau in CONDITION_BOILING_TIMES)
+    + tuple(Scenario(f"wind {v:g} m/s", wind_speed=v) for v in CONDITION_WINDS)
+    + tuple(Scenario(f"r0 {r0:g} m", r0=r0) for r0 in CONDITION_R0)
+    + tuple(Scenario(f"L0 {L0:g} m", L0=L0) for L0 in CONDITION_L0),
+    baselines=REFERENCE_BASELINES,
+    quick={"n_sequences": 8, "n_frames": 40, "n_fit": 30,
+           "scenarios": ("frozen flow", "boiling 0.95", "wind 25 m/s", "r0 0.08 m")})
+
+
 def all_studies():
-    """Every study ``python -m aobook reproduce`` runs: the paper's (:data:`STUDIES`), then the closed loop."""
-    return {**STUDIES, CLOSED_LOOP.name: CLOSED_LOOP}
+    """Every study ``python -m aobook reproduce`` runs: the paper's (:data:`STUDIES`), closed loop, conditions."""
+    return {**STUDIES, CLOSED_LOOP.name: CLOSED_LOOP, CONDITIONS.name: CONDITIONS}

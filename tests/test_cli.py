@@ -76,12 +76,12 @@ def test_a_run_too_large_for_memory_is_refused_before_any_work():
 
 
 def test_reproduce_help_lists_every_study_and_its_scenarios():
-    from aobook.studies import STUDIES
+    from aobook.studies import all_studies
 
     run = subprocess.run([sys.executable, "-m", "aobook", "reproduce", "--help"], capture_output=True, text=True,
                          timeout=120)
     assert run.returncode == 0
-    for name, study in STUDIES.items():
+    for name, study in all_studies().items():
         assert f"  {name} (paper section {study.section}" in run.stdout
         assert all(repr(s.name) in run.stdout for s in study.scenarios)
 

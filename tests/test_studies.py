@@ -46,6 +46,26 @@ def test_every_study_builds_its_atmospheres_winds_and_quick_run():
     assert snr.config(studies.Scenario("x")) == SystemConfig(magnitude=6.0)
 
 
+def test_the_conditions_study_moves_one_training_condition_at_a_time():
+    study = studies.all_studies()["conditions"]
+    profiles = {s.name: s.layer_profile(study.r0) for s in study.scenarios}
+    frozen = profiles["frozen flow"]
+    assert (frozen.r0, frozen.L0, frozen.wind_speeds, frozen.boils) == (0.16, 25.0, (15.0,), False)
+    assert profiles["r0 0.08 m"].r0 == 0.08 and profiles["r0 0.08 m"].L0 == 25.0
+    assert profiles["L0 100 m"].L0 == 100.0 and profiles["L0 100 m"].r0 == 0.16
+    assert profiles["wind 25 m/s"].wind_speeds == (25.0,)
+    assert profiles["boiling 0.95"].boiling == (0.95,) and profiles["boiling 0.95"].boiling_time is None
+    assert profiles["boiling time 1 s"].boiling_time == (1.0,) and profiles["boiling time 1 s"].boiling is None
+    # every other field is the training atmosphere's
+    for name, profile in profiles.items():
+        changed = {field for field in ("r0", "L0", "wind_speeds", "boiling", "boiling_time")
+                   if getattr(profile, field) != getattr(frozen, field)}
+        assert len(changed) == (0 if name == "frozen flow" else 1), (name, changed)
+    # the fields added to Scenario are recorded only where set: older entries still match
+    assert set(studies.Scenario("x").definition()).isdisjoint({"boiling", "boiling_time", "r0", "L0"})
+    assert studies.Scenario("x", r0=0.1, L0=50.0).definition()["r0"] == 0.1
+
+
 def test_scenarios_run_in_parts_merge_into_one_file(tmp_path, monkeypatch):
     monkeypatch.setenv("AOBOOK_CACHE", str(tmp_path / "cache"))
     snr = studies.STUDIES["guide-star-snr"]
