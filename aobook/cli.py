@@ -115,7 +115,10 @@ def _train(args):
 
     changes = {} if args.threshold is None else {"threshold": args.threshold}
     config = system_config(args.system, magnitude=args.magnitude, noise=not args.noise_free, **changes)
-    spec = TrainingSetSpec(n_sequences=args.sequences, seed=args.seed)
+    ranges = {name: None if getattr(args, name) is None else tuple(getattr(args, name))
+              for name in ("r0_range", "magnitude_range", "boiling_range")}
+    spec = TrainingSetSpec(n_sequences=args.sequences, seed=args.seed,
+                           wind_speed_range=tuple(args.wind_speed_range), **ranges)
     regime = TrainingRegime.preset(args.regime)
     overrides = {key: getattr(args, key) for key in ("epochs", "batch_size", "loss_on", "lr_patience")
                  if getattr(args, key) is not None}
@@ -130,7 +133,7 @@ def _train(args):
     checkpoint = args.checkpoint or f"{args.out}.checkpoint"
     result = train(model, inputs, targets, regime=regime, seed=args.seed, groups=groups,
                    checkpoint=checkpoint, device=args.device, winds=training_winds(spec))
-    metadata = {"config": {"system": config.to_dict(), "training_set": spec.__dict__,
+    metadata = {"config": {"system": config.to_dict(), "training_set": spec.to_dict(),
                            "simulator_version": SIMULATOR_VERSION,
                            "augmentation": "time reversal", "latency_frames": args.latency},
                 **result.metadata(),
@@ -426,6 +429,14 @@ def _build_parser(argv=()):
                     help="override the regime's loss: last output or every time step")
     tr.add_argument("--lr-patience", type=int, default=None,
                     help="override the epochs without improvement before the learning rate drops")
+    tr.add_argument("--wind-speed-range", type=float, nargs=2, default=[10.0, 15.0], metavar=("LO", "HI"),
+                    help="wind speeds of the training set, uniform, m/s (10 15)")
+    tr.add_argument("--r0-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                    help="draw each chunk's r0 in this range, m (default: 0.16 for all)")
+    tr.add_argument("--magnitude-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                    help="draw each chunk's guide-star magnitude in this range (default: --magnitude for all)")
+    tr.add_argument("--boiling-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                    help="draw each chunk's boiling rate per frame in this range, 1 = frozen (default: frozen)")
     tr.add_argument("--hidden", type=int, nargs="+", default=[247, 226], help="LSTM sizes (247 226)")
     tr.add_argument("--latency", type=int, default=1, help="frames predicted ahead: 1 or 2 (1)")
     tr.add_argument("--seed", type=int, default=1, help="seed of the data and the training (1)")

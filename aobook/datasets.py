@@ -7,6 +7,10 @@ then every sequence reversed in time (the same turbulence blown the other way), 
 inputs (2N, 29, 72) and targets (2N, 72) for one-frame prediction, or inputs s1..s28 and
 target s30 for two-frame prediction.
 
+A wider set for a network that meets more than the paper's conditions draws, chunk by
+chunk of sequences, the Fried parameter, the guide-star magnitude and the boiling rate
+from ranges (``TrainingSetSpec.r0_range``, ``magnitude_range``, ``boiling_range``).
+
 Generation streams in chunks through :func:`aobook.loop.simulate_chunk`, the same code
 path as the evaluation loops, and caches each chunk atomically in a folder outside git
 (``$AOBOOK_CACHE`` or ``~/.cache/aobook``) keyed by a hash of the full configuration and
@@ -37,6 +41,7 @@ __all__ = [
     "generate_slopes",
     "time_reversed",
     "training_arrays",
+    "training_conditions",
     "training_winds",
 ]
 
@@ -66,6 +71,14 @@ class TrainingSetSpec:
         Seed of the whole set.
     chunk_sequences : int
         Sequences per cached chunk (part of what the seed reproduces).
+    r0_range : tuple of float, optional
+        Draw each chunk's Fried parameter uniformly in this range (m) instead of ``r0``.
+    magnitude_range : tuple of float, optional
+        Draw each chunk's guide-star magnitude uniformly in this range instead of the
+        configuration's.
+    boiling_range : tuple of float, optional
+        Draw each chunk's boiling rate (per frame, in (0, 1]; 1 is frozen flow) uniformly
+        in this range (:class:`aobook.atmosphere.LayerProfile`); None: frozen flow.
     """
 
     n_sequences: int = 100_000
@@ -76,6 +89,9 @@ class TrainingSetSpec:
     L0: float = 25.0
     seed: int = 0
     chunk_sequences: int = 32
+    r0_range: tuple | None = None
+    magnitude_range: tuple | None = None
+    boiling_range: tuple | None = None
 
     def __post_init__(self):
         for name in ("n_sequences", "n_frames", "chunk_sequences"):
@@ -92,6 +108,25 @@ class TrainingSetSpec:
         check_range("wind_direction_range[1]", hi, lo, 1e6, unit="deg")
         check_range("r0", self.r0, 0.0, 100.0, low_inclusive=False, unit="m")
         check_range("L0", self.L0, 0.0, 1e6, low_inclusive=False, unit="m")
+        for name, low, high, unit in (("r0_range", 0.0, 100.0, "m"), ("magnitude_range", -10.0, 30.0, ""),
+                                      ("boiling_range", 0.0, 1.0, "")):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if len(value) != 2:
+                raise ValueError(f"{name} = {value!r} must be a pair (low, high)")
+            lo, hi = (float(v) for v in value)
+            check_range(f"{name}[0]", lo, low, high, low_inclusive=name == "magnitude_range", unit=unit)
+            check_range(f"{name}[1]", hi, lo, high, unit=unit)
+            object.__setattr__(self, name, (lo, hi))
+
+    def to_dict(self):
+        """The fields as a dictionary, without the ranges left at None.
+
+        The sets defined before the ranges existed thus keep their cache keys and records.
+        """
+        return {key: value for key, value in asdict(self).items()
+                if not (key in ("r0_range", "magnitude_range", "boiling_range") and value is None)}
 
 
 def cache_dir():
@@ -115,6 +150,37 @@ def _draw_winds(spec):
     speeds = rng.uniform(*spec.wind_speed_range, spec.n_sequences)
     directions = rng.uniform(*spec.wind_direction_range, spec.n_sequences)
     return speeds, directions
+
+
+def _draw_conditions(spec):
+    """Each chunk's r0 (m), magnitude (None: the configuration's) and boiling rate (None: frozen)."""
+    n_chunks = -(-spec.n_sequences // spec.chunk_sequences)
+    rng = np.random.default_rng(np.random.SeedSequence(spec.seed).spawn(n_chunks + 2)[-1])
+
+    def draw(bounds, default):
+        return [default] * n_chunks if bounds is None else rng.uniform(*bounds, n_chunks).tolist()
+
+    return list(zip(draw(spec.r0_range, spec.r0), draw(spec.magnitude_range, None),
+                    draw(spec.boiling_range, None)))
+
+
+def training_conditions(spec):
+    """The atmosphere and guide star of every sequence of :func:`generate_slopes`.
+
+    Parameters
+    ----------
+    spec : TrainingSetSpec
+
+    Returns
+    -------
+    dict of str to numpy.ndarray, shape (n_sequences,)
+        ``r0`` (m), ``magnitude`` (NaN: the configuration's) and ``boiling`` (per-frame
+        rate; 1 is frozen flow), each drawn once per chunk of ``chunk_sequences``.
+    """
+    chunks = np.array([[r0, np.nan if m is None else m, 1.0 if a is None else a]
+                       for r0, m, a in _draw_conditions(spec)], dtype=float)
+    rows = np.repeat(chunks, spec.chunk_sequences, axis=0)[:spec.n_sequences]
+    return {"r0": rows[:, 0], "magnitude": rows[:, 1], "boiling": rows[:, 2]}
 
 
 def training_winds(spec, augment=True):
@@ -169,7 +235,7 @@ def generate_slopes(config, spec=TrainingSetSpec(), cache=True, progress=True, d
     numpy.ndarray, shape (n_sequences, n_frames, n_slopes), float32
         Slopes in arcsec; read-only memory map of the cache when caching.
     """
-    key = config_hash(config, asdict(spec), SIMULATOR_VERSION)
+    key = config_hash(config, spec.to_dict(), SIMULATOR_VERSION)
     if not cache:
         return _generate_slopes(config, spec, key, None, progress, device)
     folder = (cache_dir() if cache is True else Path(cache)) / f"slopes-{key}"
@@ -196,7 +262,7 @@ def _generate_slopes(config, spec, key, folder, progress, device):
     else:
         out = np.empty((spec.n_sequences, spec.n_frames, wfs.n_slopes), np.float32)
     speeds, directions = _draw_winds(spec)
-    profile = single_layer(spec.r0, spec.L0)
+    conditions = _draw_conditions(spec)
     start = time.perf_counter()
     bar = tqdm(total=spec.n_sequences, desc="training slopes", unit="seq", disable=not progress)
     for c, child in enumerate(children):
@@ -204,8 +270,10 @@ def _generate_slopes(config, spec, key, folder, progress, device):
         shape = (hi - lo, spec.n_frames, wfs.n_slopes)
         chunk = _load_chunk(folder / f"chunk-{c:06d}.npy", shape) if folder else None
         if chunk is None:
-            _, chunk = simulate_chunk(wfs, profile, hi - lo, spec.n_frames, child,
-                                      wind_speed=speeds[lo:hi], wind_direction=directions[lo:hi])
+            r0, magnitude, boiling = conditions[c]
+            sensor = wfs if magnitude is None else ShackHartmann(config.replace(magnitude=magnitude), device=device)
+            _, chunk = simulate_chunk(sensor, single_layer(r0, spec.L0, boiling=boiling), hi - lo, spec.n_frames,
+                                      child, wind_speed=speeds[lo:hi], wind_direction=directions[lo:hi])
             if folder:
                 atomic_write(folder / f"chunk-{c:06d}.npy", lambda tmp, chunk=chunk: _save_npy(tmp, chunk))
         if out is not None:
@@ -238,7 +306,7 @@ def _assemble(folder, spec, n_slopes, n_chunks, config, key, seconds):
         del joined
     atomic_write(final, join)
     meta = {"key": key, "simulator_version": SIMULATOR_VERSION, "config": config.to_dict(),
-            "spec": asdict(spec), "shape": [spec.n_sequences, spec.n_frames, n_slopes],
+            "spec": spec.to_dict(), "shape": [spec.n_sequences, spec.n_frames, n_slopes],
             "units": f"arcsec; x slopes of the {n_slopes // 2} subapertures, then y",
             "generation_seconds_this_run": round(seconds, 1)}
     write_json(folder / "metadata.json", meta)

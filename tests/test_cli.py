@@ -86,6 +86,23 @@ def test_reproduce_help_lists_every_study_and_its_scenarios():
         assert all(repr(s.name) in run.stdout for s in study.scenarios)
 
 
+def test_train_takes_the_ranges_of_a_wider_training_set(tmp_path):
+    env = {**os.environ, "AOBOOK_CACHE": str(tmp_path / "cache")}
+    out = tmp_path / "wide.pt"
+    train = subprocess.run([sys.executable, "-m", "aobook", "train", "--sequences", "6", "--epochs", "1",
+                            "--hidden", "6", "5", "--wind-speed-range", "5", "25", "--r0-range", "0.08", "0.3",
+                            "--magnitude-range", "5", "14", "--boiling-range", "0.95", "1", "--out", str(out)],
+                           capture_output=True, text=True, timeout=600, env=env)
+    assert train.returncode == 0, train.stderr
+    spec = json.loads(out.with_suffix(".json").read_text())["config"]["training_set"]
+    assert (spec["wind_speed_range"], spec["r0_range"], spec["magnitude_range"], spec["boiling_range"]) == (
+        [5.0, 25.0], [0.08, 0.3], [5.0, 14.0], [0.95, 1.0])
+    bad = subprocess.run([sys.executable, "-m", "aobook", "train", "--sequences", "6", "--boiling-range", "0", "1",
+                          "--out", str(tmp_path / "bad.pt")], capture_output=True, text=True, timeout=120, env=env)
+    assert bad.returncode == 2 and "boiling_range" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "bad.pt").exists()
+
+
 def test_train_and_compare_regimes_run_at_a_tiny_size(tmp_path):
     env = {**os.environ, "AOBOOK_CACHE": str(tmp_path / "cache")}
     out = tmp_path / "tiny.pt"

@@ -102,3 +102,29 @@ def test_two_writers_of_one_cached_set_take_turns(tmp_path):
     np.testing.assert_array_equal(first, second)
     np.testing.assert_array_equal(first, ds.generate_slopes(config, spec, cache=False, progress=False))
     assert not list(tmp_path.glob("slopes-*/chunk-*")) and list(tmp_path.glob("slopes-*/.lock"))
+
+
+def test_a_wide_set_draws_each_chunks_seeing_magnitude_and_boiling():
+    wide = ds.TrainingSetSpec(n_sequences=8, n_frames=6, chunk_sequences=2, seed=3, r0_range=(0.08, 0.30),
+                              magnitude_range=(5.0, 14.0), boiling_range=(0.95, 1.0))
+    conditions = ds.training_conditions(wide)
+    assert all(len(v) == 8 for v in conditions.values())
+    for name, (lo, hi) in (("r0", wide.r0_range), ("magnitude", wide.magnitude_range), ("boiling", wide.boiling_range)):
+        values = conditions[name]
+        assert np.all((values >= lo) & (values <= hi)) and np.array_equal(values[::2], values[1::2])
+        assert len(set(values[::2])) == 4          # one draw per chunk of two sequences
+    slopes = ds.generate_slopes(CONFIG, wide, cache=False, progress=False)
+    assert np.array_equal(slopes, ds.generate_slopes(CONFIG, wide, cache=False, progress=False))
+    # each chunk is the simulator's at its own seeing: the slopes' RMS falls as r0^(-5/6) from chunk to chunk
+    seeing = ds.TrainingSetSpec(n_sequences=8, n_frames=6, chunk_sequences=2, seed=3, r0_range=(0.08, 0.30))
+    rms = np.sqrt(np.mean(ds.generate_slopes(CONFIG, seeing, cache=False, progress=False).reshape(4, -1) ** 2, axis=1))
+    assert np.array_equal(np.argsort(rms), np.argsort(-ds.training_conditions(seeing)["r0"][::2]))
+    # without ranges the set, its cache key and its record are what they were before the ranges existed
+    assert set(SPEC.to_dict()) == {"n_sequences", "n_frames", "wind_speed_range", "wind_direction_range", "r0", "L0",
+                                   "seed", "chunk_sequences"}
+    assert set(ds.training_conditions(SPEC)["boiling"]) == {1.0}
+    assert np.all(np.isnan(ds.training_conditions(SPEC)["magnitude"]))
+    with pytest.raises(ValueError, match="boiling_range"):
+        ds.TrainingSetSpec(boiling_range=(0.0, 1.0))
+    with pytest.raises(ValueError, match="r0_range"):
+        ds.TrainingSetSpec(r0_range=(0.3,))
