@@ -5,12 +5,14 @@ neural networks for open-loop adaptive optics*).
 Modules, in import order: :mod:`aobook.config`, :mod:`aobook.provenance` (atomic
 writes, commits, checksums), :mod:`aobook.metrics`, :mod:`aobook.atmosphere`,
 :mod:`aobook.wfs`, :mod:`aobook.dm`, :mod:`aobook.loop`, :mod:`aobook.science` (the
-science camera: the long-exposure PSF, its Strehl ratio and halo profiles), :mod:`aobook.predictors` (a
+science camera: the long-exposure PSF, its Strehl ratio and halo profiles),
+:mod:`aobook.predictors` (a
 package: ``base``, the streaming protocol; ``lstm``, ``streaming``, ``linear``,
 ``adaptive``, ``bank``, ``kalman``, ``frozen_flow``, ``storage``), :mod:`aobook.training`,
 :mod:`aobook.datasets`,
 :mod:`aobook.baselines` (the registry of the predictors that are not networks and
 their fitting sets), :mod:`aobook.evaluation` (the test protocol),
+:mod:`aobook.error_budget` (the loop's error split into its terms),
 :mod:`aobook.controllers` (the closed-loop controllers: the integrator and POLC),
 :mod:`aobook.closed_loop` (the closed loop and its test protocol),
 :mod:`aobook.results` (the results store), :mod:`aobook.comparison` (the paper's values
