@@ -141,7 +141,8 @@ def error_budget(system, profile, n_sequences, n_frames, seed=0, latency_frames=
         """Pupil values of the DM shape the loop makes of ``slopes``."""
         return pupil(system.dm.surface(slopes @ system.control.T))
 
-    vectors = {"fitting": pupil(phase[:, now]) - pupil(fitted[:, now]),
+    phase_now = pupil(phase[:, now])
+    vectors = {"fitting": phase_now - pupil(fitted[:, now]),
                "reconstruction": pupil(fitted[:, now]) - dm(clean_fitted[:, now])}
     if predictor is None:
         vectors.update(temporal=dm(clean_fitted[:, now] - clean_fitted[:, before]),
@@ -151,7 +152,7 @@ def error_budget(system, profile, n_sequences, n_frames, seed=0, latency_frames=
     else:
         applied = predict_sequences(predictor, noisy).astype(np.float64)[:, now]
         vectors.update(aliasing=-dm(clean[:, now] - clean_fitted[:, now]), prediction=-dm(applied - clean[:, now]))
-    loop = pupil(phase[:, now]) - dm(applied)
+    loop = phase_now - dm(applied)
     names = list(vectors)
 
     def mean_product(a, b):

@@ -132,10 +132,7 @@ class Scenario:
         The scenario's own ``r0``, where it has one, takes its place.
         """
         profile = self._frozen_profile(r0 if self.r0 is None else self.r0)
-        layers = profile.n_layers
-        return dataclasses.replace(
-            profile, boiling=None if self.boiling is None else (self.boiling,) * layers,
-            boiling_time=None if self.boiling_time is None else (self.boiling_time,) * layers)
+        return dataclasses.replace(profile, boiling=self.boiling, boiling_time=self.boiling_time)
 
     def _frozen_profile(self, r0):
         """The profile's layers and winds, before any boiling."""

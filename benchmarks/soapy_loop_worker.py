@@ -89,8 +89,8 @@ def loop_config(args, shapes_file, poke_nm):
     return config
 
 
-def make_sim(args, shapes_file, poke_nm):
-    """An initialised ``soapy.Sim`` with its interaction and control matrices made."""
+def initialised_sim(args, shapes_file, poke_nm):
+    """A ``soapy.Sim`` of :func:`loop_config`, initialised (``aoinit``), without its interaction matrix."""
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
         yaml.safe_dump(loop_config(args, shapes_file, poke_nm), fh)
         path = fh.name
@@ -99,21 +99,19 @@ def make_sim(args, shapes_file, poke_nm):
         sim.aoinit()
     finally:
         os.unlink(path)
+    return sim
+
+
+def make_sim(args, shapes_file, poke_nm):
+    """An initialised ``soapy.Sim`` with its interaction and control matrices made."""
+    sim = initialised_sim(args, shapes_file, poke_nm)
     sim.makeIMat(forceNew=True)
     return sim
 
 
 def dump_influence(args, path):
     """Write Soapy's influence functions, cut to the pupil, to ``path`` (module docstring)."""
-    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
-        yaml.safe_dump(loop_config(args, None, 1.0), fh)
-        config = fh.name
-    try:
-        sim = simulation.Sim(config)
-        sim.aoinit()
-    finally:
-        os.unlink(config)
-    dm = sim.dms[0]
+    dm = initialised_sim(args, None, 1.0).dms[0]
     shapes = np.asarray(dm.iMatShapes, np.float64) / dm.config.iMatValue
     n, start = args.pupil_size, (shapes.shape[-1] - args.pupil_size) // 2
     np.save(path, shapes[:, start:start + n, start:start + n].astype(np.float32))
