@@ -169,6 +169,19 @@ class Page:
             time.sleep(0.25)
         raise TimeoutError(f"after {timeout:.0f} s, {what}; last state: {value}")
 
+    def settle(self, expression, ready, timeout=20.0):
+        """Evaluate ``expression`` until ``ready(value)`` or ``timeout`` s; return the last value.
+
+        For what a test then judges itself: a value that never settles is returned as it
+        stands, so that the assertion that reads it says what was wrong.
+        """
+        deadline = time.monotonic() + timeout
+        value = self.evaluate(expression)
+        while not ready(value) and time.monotonic() < deadline:
+            time.sleep(0.25)
+            value = self.evaluate(expression)
+        return value
+
     def screenshot(self, path):
         shot = self.chromium.send("Page.captureScreenshot", session=self.session,
                                   format="png")
@@ -263,6 +276,13 @@ REPORT = r"""
 """
 
 
+def rendered_at_top(report):
+    """Whether the cells at the top are painted: Chromium gives an empty ``innerText`` for
+    cells that JupyterLab's content-visibility windowing has not laid out yet, as happens
+    for a moment after the scroll back from the cells just run."""
+    return bool(report["admonition_title"]) and all(report["citations"])
+
+
 @pytest.fixture(scope="module")
 def chapter(browser, jupyterlab):  # noqa: F811
     """Open the lab's start page, run the chapter's first cells, report what shows."""
@@ -274,8 +294,7 @@ def chapter(browser, jupyterlab):  # noqa: F811
         state = page.wait_for(NOTEBOOK_STATE, "the lab shows no notebook with an idle kernel")
         code = page.evaluate(RUN_CELLS)
         outputs = page.wait_for(OUTPUTS % json.dumps(code), "the first code cells did not run")
-        report = page.evaluate(REPORT)
-        time.sleep(0.5)  # let the scroll to the top paint
+        report = page.settle(REPORT, rendered_at_top)
         SCREENSHOTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(SCREENSHOTS / f"{Path(CHAPTER).stem}.png")
     finally:
