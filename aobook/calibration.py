@@ -62,7 +62,7 @@ def calibration_comparison(save, pokes=(20.0, 1.0), n_sequences=200, command="",
         raise ValueError(f"pokes = {pokes!r} must be positive amplitudes (rad)")
     networks, identity = {}, {}
     for name, _ in CALIBRATION_SCENARIOS:
-        networks[name], study_identity = network_predictors(STUDIES[name])
+        networks[name], study_identity = network_predictors(STUDIES[name], STUDIES[name].predictors)
         identity.update({loop: value["weights"] for loop, value in study_identity.items()})
     definition = {"scenarios": [list(pair) for pair in CALIBRATION_SCENARIOS], "pokes": [float(p) for p in pokes],
                   "n_sequences": int(n_sequences),

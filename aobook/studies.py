@@ -175,6 +175,10 @@ class Study:
     predictors : tuple of str
         Network predictors: names of weights in ``data/weights/`` (``"mag10"``), or
         ``"mag10 x2"`` for the one-frame network used twice.
+    generalists : tuple of str
+        Networks trained across conditions rather than at the study's (``"generalist"``,
+        or ``"generalist x2"``), named as ``predictors`` are. They are trained on the
+        default system only, so :meth:`on` another system leaves them out.
     baselines : tuple of str
         The predictors that are not networks, names of
         :data:`aobook.baselines.BASELINES`, each fitted for every scenario.
@@ -207,6 +211,7 @@ class Study:
     r0: float
     scenarios: tuple
     predictors: tuple = ("mag10",)
+    generalists: tuple = ()
     baselines: tuple = ()
     latency_frames: int = 1
     start_frame: int = 20
@@ -232,8 +237,11 @@ class Study:
             raise ValueError(f"study {self.name!r}: scenario names must be unique, got {names}")
 
     def on(self, system):
-        """The same study run on the named ``system`` (:data:`aobook.config.SYSTEMS`)."""
-        return dataclasses.replace(self, system=system)
+        """The same study run on the named ``system`` (:data:`aobook.config.SYSTEMS`).
+
+        Off the default system it has no generalists: they are trained on the default one.
+        """
+        return dataclasses.replace(self, system=system, generalists=self.generalists if system == "default" else ())
 
     def config(self, scenario):
         """The :class:`~aobook.config.SystemConfig` a scenario is tested with."""
@@ -243,11 +251,12 @@ class Study:
     def to_dict(self):
         """The whole definition as a JSON-serialisable dictionary.
 
-        ``system`` is left out on the default system, so that the stored results, which
-        are matched on this definition, hold as they were written before it existed; each
-        scenario is its :meth:`Scenario.definition`.
+        ``system`` is left out on the default system and ``generalists`` when there are
+        none, so that the stored results, which are matched on this definition, hold as
+        they were written before these fields existed; each scenario is its
+        :meth:`Scenario.definition`.
         """
-        out = _definition(self, added=("system",))
+        out = _definition(self, added=("system", "generalists"))
         out["scenarios"] = [scenario.definition() for scenario in self.scenarios]
         return out
 
@@ -260,12 +269,12 @@ class Study:
     def protocol(self):
         """What every loop of a results file shares: the definition without its loops and scenarios.
 
-        The predictors, baselines, scenarios, paper values and quick mode are left out:
+        The networks, baselines, scenarios, paper values and quick mode are left out:
         they are matched entry by entry, or do not change a result.
         """
         out = self.to_dict()
-        for key in ("predictors", "baselines", "scenarios", "paper", "quick"):
-            out.pop(key)
+        for key in ("predictors", "generalists", "baselines", "scenarios", "paper", "quick"):
+            out.pop(key, None)
         return out
 
     @property
@@ -273,18 +282,23 @@ class Study:
         """The paper's values by quantity (nm)."""
         return {entry.quantity: entry.value for entry in self.paper}
 
+    def networks(self):
+        """The network loops: the study's own networks, then the generalists."""
+        return tuple(self.predictors) + tuple(self.generalists)
+
     def loops(self):
         """The predictor loops of every scenario: the networks, then the baselines."""
-        return tuple(self.predictors) + tuple(self.baselines)
+        return self.networks() + tuple(self.baselines)
 
     def weights_paths(self):
-        """Weights file of each network predictor: ``data/weights/NAME.pt``, ``SYSTEM-NAME.pt`` off the default system.
+        """Weights file of each network (:meth:`networks`): ``data/weights/NAME.pt``.
 
-        A network is trained on the system it is tested on (``python -m aobook train
-        --system SYSTEM``), so that its input has the noise and response it learnt.
+        Off the default system the file is ``data/weights/SYSTEM-NAME.pt``: a network is
+        trained on the system it is tested on (``python -m aobook train --system
+        SYSTEM``), so that its input has the noise and response it learnt.
         """
         prefix = "" if self.system == "default" else f"{self.system}-"
-        return {name: DATA / "weights" / f"{prefix}{name.split(' x')[0]}.pt" for name in self.predictors}
+        return {name: DATA / "weights" / f"{prefix}{name.split(' x')[0]}.pt" for name in self.networks()}
 
     def quick_run(self):
         """The smaller study the book's quick mode runs.
@@ -324,10 +338,11 @@ def _means(scenario=None, kind="absolute", **loops):
 STUDIES = {
     study.name: study for study in (
         Study("training-regime", "4.1", magnitude=10.0, r0=0.16, start_frame=12,
-              scenarios=(Scenario("15 m/s, 0 deg"),), baselines=_ALL_BASELINES,
+              scenarios=(Scenario("15 m/s, 0 deg"),), generalists=("generalist",), baselines=_ALL_BASELINES,
               paper=_means(delayed=253.9, mag10=244.3, **{"zero-delay": 243.4})),
         Study("guide-star-snr", "4.2", magnitude=6.0, r0=0.16, start_frame=30,
-              predictors=("mag10", "mag8", "noise-free"), slope_errors=True, n_sequences=500, n_fit=300,
+              predictors=("mag10", "mag8", "noise-free"), generalists=("generalist",), slope_errors=True,
+              n_sequences=500, n_fit=300,
               scenarios=tuple(Scenario(f"magnitude {m:g}", magnitude=m) for m in _MAGNITUDES)
               + (Scenario("noise-free WFS", noise=False),), baselines=_ALL_BASELINES,
               paper=(PaperValue("mag10 sigma_pred max", 40.0, "mag10", statistic="sigma max", kind="sigma_pred"),
@@ -341,7 +356,7 @@ STUDIES = {
         Study("varying-wind", "4.3", magnitude=6.0, r0=0.16, start_frame=20,
               scenarios=(Scenario("speed switching", speed_schedule=_SPEEDS),
                          Scenario("direction switching", direction_schedule=_DIRECTIONS)),
-              baselines=_ALL_BASELINES,
+              generalists=("generalist",), baselines=_ALL_BASELINES,
               quick={"n_sequences": 8, "n_frames": 100, "n_fit": 60, "baselines": REFERENCE_BASELINES,
                      "scenarios": ("speed switching", "direction switching")}),
         Study("multi-layer", "4.4", magnitude=6.0, r0=0.157, start_frame=20,
@@ -350,7 +365,7 @@ STUDIES = {
                          Scenario("35 layers", profile="eso35"),
                          Scenario("4 layers, one direction", profile="four-layer", same_direction=True),
                          Scenario("35 layers, one direction", profile="eso35", same_direction=True)),
-              baselines=_ALL_BASELINES,
+              generalists=("generalist",), baselines=_ALL_BASELINES,
               paper=(PaperValue("delayed", 167.9, "delayed", scenario="1 layer"),
                      *(PaperValue(name, value, "mag10", scenario=name) for name, value in (
                          ("35 layers", 166.4), ("4 layers", 164.6), ("1 layer", 161.9))),
@@ -361,8 +376,8 @@ STUDIES = {
                      "scenarios": ("1 layer", "4 layers", "35 layers", "4 layers, one direction",
                                    "35 layers, one direction")}),
         Study("two-frame-latency", "4.5", magnitude=6.0, r0=0.16, latency_frames=2, start_frame=30,
-              predictors=("mag10-2frame", "mag10 x2"), scenarios=(Scenario("15 m/s, 0 deg"),),
-              baselines=_ALL_BASELINES,
+              predictors=("mag10-2frame", "mag10 x2"), generalists=("generalist x2",),
+              scenarios=(Scenario("15 m/s, 0 deg"),), baselines=_ALL_BASELINES,
               paper=_means(delayed=225.6, **{"mag10-2frame": 166.9, "mag10 x2": 174.4, "zero-delay": 157.1}),
               quick={"n_sequences": 8, "n_frames": 60, "n_fit": 60, "baselines": REFERENCE_BASELINES}),
     )
@@ -381,8 +396,14 @@ PAPER_FIGURES = {
 }
 
 
-def network_predictors(study):
+def network_predictors(study, names=None):
     """Streaming network predictors of a study and each one's identity, or a clear error.
+
+    Parameters
+    ----------
+    study : Study
+    names : sequence of str, optional
+        The networks to load (default: all of :meth:`Study.networks`).
 
     Returns
     -------
@@ -390,14 +411,21 @@ def network_predictors(study):
     identities : dict of str to dict
         ``{"weights": {"path", "sha256"}}``, and ``"n_steps"`` for a network used twice.
     """
-    missing = {name: path for name, path in study.weights_paths().items() if not path.is_file()}
+    paths = study.weights_paths()
+    if names is not None:
+        unknown = [name for name in names if name not in paths]
+        if unknown:
+            raise ValueError(f"names = {list(names)!r}: {unknown[0]!r} is not a network of study {study.name!r}; "
+                             "its networks: " + ", ".join(repr(n) for n in paths))
+        paths = {name: paths[name] for name in names}
+    missing = {name: path for name, path in paths.items() if not path.is_file()}
     if missing:
         raise ValueError(f"study {study.name!r} needs weights that are not in data/weights/: "
                          + ", ".join(f"{name} ({path.name})" for name, path in missing.items())
                          + f"; train them with python -m aobook train --system {study.system} (see README.md)")
     out, identities = {}, {}
     slopes = n_slopes(study.config(study.scenarios[0]))
-    for name, path in study.weights_paths().items():
+    for name, path in paths.items():
         weights = {"path": path.relative_to(DATA.parent).as_posix() if path.is_relative_to(DATA.parent)
                    else str(path), "sha256": sha256(path)}
         model, _ = load_predictor(path, expected={"n_slopes": slopes})
@@ -516,8 +544,9 @@ def _merge_entry(entry, new):
     """A scenario entry with the loops of ``new`` added to (or replacing) those of ``entry``.
 
     ``new`` was computed on the same test sequences; its zero-delay loop must match the
-    stored one, or the stored loops are not comparable with it. Pairs of a new loop and
-    a stored one are computed from their per-sequence means where both have them.
+    stored one, or the stored loops are not comparable with it. The reference loops are
+    kept as stored unless they lack per-sequence means. Pairs of a new loop and a stored
+    one are computed from their per-sequence means where both have them.
     """
     if entry is None or entry["definition"] != new["definition"]:
         return new
@@ -526,7 +555,8 @@ def _merge_entry(entry, new):
         raise ValueError(f"the stored zero-delay loop ({stored:.6f} nm) is not what the same test sequences give "
                          f"now ({fresh:.6f} nm): the simulator has changed since the file was written, so its "
                          f"loops cannot be kept; remove the file and rerun the whole study")
-    added = [name for name in new["loops"] if name not in _REFERENCE_LOOPS]
+    added = [name for name in new["loops"] if name not in _REFERENCE_LOOPS
+             or "per_sequence_mean_nm" not in entry["loops"].get(name, {})]
     merged = dict(entry)
     merged["loops"] = {name: loop for name, loop in entry["loops"].items() if name not in added}
     merged["paired"] = {key: value for key, value in entry["paired"].items()
@@ -557,7 +587,9 @@ def reproduce(study, save=None, progress=True, command="", scenarios=None):
 
     For every scenario the loops that are missing or stale (another scenario
     definition, other weights, other baseline constants) are computed on the study's
-    test sequences (its seed) and added to the file, which keeps every other loop.
+    test sequences (its seed) and added to the file, which keeps every other loop. A
+    stored loop without per-sequence means (a file written before they were recorded)
+    is computed again beside them, so that every added loop is paired with every loop.
 
     Parameters
     ----------
@@ -594,17 +626,21 @@ def reproduce(study, save=None, progress=True, command="", scenarios=None):
     systems = {}
     record = store.load()
     for scenario in bar:
-        valid = _valid_loops(store.entries().get(scenario.name), scenario, identities)
+        entry = store.entries().get(scenario.name)
+        valid = _valid_loops(entry, scenario, identities)
         missing = [name for name in study.loops() if name not in valid]
         if valid and not missing:
             continue
+        if valid:   # a loop stored without per-sequence means cannot be paired with the added ones: rerun it
+            missing += [name for name in study.loops() if name in valid
+                        and "per_sequence_mean_nm" not in entry["loops"][name]]
         t0 = time.perf_counter()
         config = study.config(scenario)
         if config not in systems:
             systems[config] = OpenLoopAO(config)
         data = FittingData(config, study, scenario, study.latency_frames, progress=progress)
         fitted = registry.BASELINES.fit([name for name in study.baselines if name in missing], data)
-        loops = {**{name: networks[name] for name in study.predictors if name in missing}, **fitted}
+        loops = {**{name: networks[name] for name in study.networks() if name in missing}, **fitted}
         speed, direction = scenario.winds(study.n_sequences, study.n_frames)
         scores = score_predictors(systems[config], scenario.layer_profile(study.r0), loops, study.n_sequences,
                                   study.n_frames, seed=study.seed, start_frame=study.start_frame,
@@ -915,6 +951,7 @@ CONDITION_L0 = (10.0, 50.0, 100.0)
 #: the profile ``multi-layer``'s).
 CONDITIONS = Study(
     "conditions", "1", magnitude=10.0, r0=0.16, start_frame=20, n_sequences=300, n_fit=300,
+    generalists=("generalist",),
     scenarios=(Scenario("frozen flow"),)
     + tuple(Scenario(f"boiling {alpha:g}", boiling=alpha) for alpha in CONDITION_BOILING)
     + tuple(Scenario(f"boiling time {tau:g} s", boiling_time=tau) for tau in CONDITION_BOILING_TIMES)

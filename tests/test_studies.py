@@ -69,7 +69,7 @@ def test_the_conditions_study_moves_one_training_condition_at_a_time():
 def test_scenarios_run_in_parts_merge_into_one_file(tmp_path, monkeypatch):
     monkeypatch.setenv("AOBOOK_CACHE", str(tmp_path / "cache"))
     snr = studies.STUDIES["guide-star-snr"]
-    study = dataclasses.replace(snr, predictors=("mag10",), n_sequences=3, n_frames=36, n_fit=20,
+    study = dataclasses.replace(snr, predictors=("mag10",), generalists=(), n_sequences=3, n_frames=36, n_fit=20,
                                 baselines=baselines.REFERENCE_BASELINES,
                                 scenarios=(snr.scenarios[-1], snr.scenarios[8]))
     save = tmp_path / "snr.json"
@@ -104,7 +104,9 @@ def test_reproduce_writes_resumes_and_matches(tmp_path, monkeypatch):
     record = studies.reproduce(study, save=save, progress=False)
     assert set(record["scenarios"]) == {"speed switching", "direction switching"}
     result = record["scenarios"]["direction switching"]
-    assert set(result["loops"]) == {"zero-delay", "delayed", "mag10", "wind-known linear", "wind-blind linear"}
+    assert set(result["loops"]) == {"zero-delay", "delayed", "mag10", "generalist", "wind-known linear",
+                                    "wind-blind linear"}
+    assert result["identities"]["generalist"]["weights"]["path"] == "data/weights/generalist.pt"
     assert len(result["wind_direction_per_frame"]) == 40 and result["wind_speed_per_frame"] is None
     assert len(result["loops"]["mag10"]["per_frame_mean_nm"]) == 40
     assert result["identities"]["mag10"]["weights"]["path"] == "data/weights/mag10.pt"
@@ -120,6 +122,23 @@ def test_reproduce_writes_resumes_and_matches(tmp_path, monkeypatch):
     assert again["scenarios"]["direction switching"]["marker"] is True
     assert again["scenarios"]["speed switching"]["loops"]["mag10"]["mean_nm"] == pytest.approx(
         kept["loops"]["mag10"]["mean_nm"])
+
+
+def test_generalists_join_the_default_systems_studies_without_changing_their_protocol():
+    study = studies.STUDIES["two-frame-latency"]
+    assert study.networks() == ("mag10-2frame", "mag10 x2", "generalist x2")
+    assert study.loops()[:3] == study.networks() and study.loops()[3:] == study.baselines
+    assert study.weights_paths()["generalist x2"] == studies.DATA / "weights" / "generalist.pt"
+    without = dataclasses.replace(study, generalists=())
+    assert "generalists" not in without.to_dict() and study.to_dict()["generalists"] == ["generalist x2"]
+    assert study.protocol() == without.protocol()      # the stored loops of the study's own networks still hold
+    paper = study.on("paper")                           # trained on the default system only
+    assert paper.generalists == () and set(paper.weights_paths()) == {"mag10-2frame", "mag10 x2"}
+    networks, identities = studies.network_predictors(study, names=["generalist x2"])
+    assert set(networks) == set(identities) == {"generalist x2"} and identities["generalist x2"]["n_steps"] == 2
+    assert networks["generalist x2"].latency_frames == 2
+    with pytest.raises(ValueError, match="'mag10' is not a network of study 'two-frame-latency'"):
+        studies.network_predictors(study, names=["mag10"])
 
 
 def test_missing_weights_and_bad_protocols_are_refused(tmp_path):
@@ -144,7 +163,7 @@ def test_every_baseline_of_a_study_is_fitted_and_scored(tmp_path, monkeypatch):
     assert fitted["wind-known linear"].metadata["fitting_set"]["seed"] == study.seed + 7001     # never the test's
     record = studies.reproduce(study, save=tmp_path / "all.json", progress=False)
     entry = record["scenarios"]["15 m/s, 0 deg"]
-    assert set(entry["loops"]) == {"zero-delay", "delayed", "mag10", *baselines.BASELINES}
+    assert set(entry["loops"]) == {"zero-delay", "delayed", "mag10", "generalist", *baselines.BASELINES}
     assert entry["identities"]["wind-blind EOF"]["constants"] == {"n_modes": [50, 100, 200, 400]}
     json.dumps(record)
     with pytest.raises(ValueError, match="'oracle' unknown"):
@@ -195,6 +214,36 @@ def test_a_new_baseline_is_one_registry_entry_and_only_its_loop_is_computed(tmp_
     assert plotting.loop_style("persistence") == {"color": "#123456", "linestyle": ":", "label": "persistence"}
 
 
+def test_loops_stored_without_per_sequence_means_are_rerun_beside_an_added_loop(tmp_path, monkeypatch):
+    """Files written before per-sequence means were recorded: an added loop could not be paired with them."""
+    monkeypatch.setenv("AOBOOK_CACHE", str(tmp_path / "cache"))
+    study = dataclasses.replace(studies.STUDIES["training-regime"], n_sequences=3, n_frames=24, n_fit=12,
+                                generalists=(), baselines=("wind-blind linear",))
+    save = tmp_path / "training-regime.json"
+    before = studies.reproduce(study, save=save, progress=False)["scenarios"]["15 m/s, 0 deg"]
+    old = json.loads(save.read_text())
+    for loop in old["scenarios"]["15 m/s, 0 deg"]["loops"].values():
+        loop.pop("per_sequence_mean_nm")
+    save.write_text(json.dumps(old))
+    scored = []
+    score = studies.score_predictors
+
+    def spy(system, profile, loops, *args, **kwargs):
+        scored.append(sorted(loops))
+        return score(system, profile, loops, *args, **kwargs)
+    monkeypatch.setattr(studies, "score_predictors", spy)
+    grown = dataclasses.replace(study, generalists=("generalist",))
+    after = studies.reproduce(grown, save=save, progress=False)["scenarios"]["15 m/s, 0 deg"]
+    assert scored == [["generalist", "mag10", "wind-blind linear"]]
+    assert all("per_sequence_mean_nm" in loop for loop in after["loops"].values())
+    assert after["loops"]["mag10"]["mean_nm"] == pytest.approx(before["loops"]["mag10"]["mean_nm"], rel=1e-9)
+    assert {"generalist - mag10", "generalist - wind-blind linear", "mag10 - generalist"} <= set(after["paired"])
+    # with every loop's per-sequence means stored, a further loop is computed alone
+    scored.clear()
+    studies.reproduce(dataclasses.replace(grown, generalists=("generalist", "mag8")), save=save, progress=False)
+    assert scored == [["mag8"]]
+
+
 def test_stored_loops_go_stale_when_their_weights_or_constants_change(tmp_path, monkeypatch):
     monkeypatch.setenv("AOBOOK_CACHE", str(tmp_path / "cache"))
     data = tmp_path / "data"
@@ -203,7 +252,7 @@ def test_stored_loops_go_stale_when_their_weights_or_constants_change(tmp_path, 
         shutil.copy(studies.DATA / "weights" / f"mag10{suffix}", data / "weights" / f"mag10{suffix}")
     monkeypatch.setattr(studies, "DATA", data)
     study = dataclasses.replace(studies.STUDIES["training-regime"], n_sequences=3, n_frames=24, n_fit=12,
-                                baselines=("wind-blind EOF",))
+                                generalists=(), baselines=("wind-blind EOF",))
     save = tmp_path / "r.json"
     first = studies.reproduce(study, save=save, progress=False)["scenarios"]["15 m/s, 0 deg"]
     assert studies.load_results(study, save) is not None
