@@ -40,7 +40,8 @@ __all__ = [
 ]
 
 #: Colour of each correction loop (Okabe-Ito palette). ``linear`` is for the linear
-#: predictors of the early chapters, ``two-step`` for the LSTM applied twice; each
+#: predictors of the early chapters, ``two-step`` for the LSTM applied twice,
+#: ``generalist`` for the network trained across conditions; each
 #: baseline of :data:`aobook.baselines.BASELINES` has its own style there.
 LOOP_COLORS = {
     "zero-delay": "#0072B2",   # blue
@@ -48,6 +49,7 @@ LOOP_COLORS = {
     "predictive": "#009E73",   # bluish green
     "linear": "#CC79A7",       # reddish purple
     "two-step": "#E69F00",     # orange
+    "generalist": "#E69F00",   # orange too: no figure shows both
     "open-loop": "#7F7F7F",    # grey: the uncorrected phase
 }
 
@@ -58,6 +60,7 @@ LOOP_LINESTYLES = {
     "predictive": "-",
     "linear": "-.",
     "two-step": ":",
+    "generalist": "-",
     "open-loop": "-",
 }
 
@@ -68,6 +71,7 @@ LOOP_LABELS = {
     "predictive": "predictive (LSTM)",
     "linear": "predictive (linear)",
     "two-step": "two-step LSTM",
+    "generalist": "LSTM generalist",
     "open-loop": "uncorrected",
 }
 

@@ -963,6 +963,25 @@ CONDITIONS = Study(
            "scenarios": ("frozen flow", "boiling 0.95", "wind 25 m/s", "r0 0.08 m")})
 
 
+#: The winds (m/s) and Fried parameters (m) of the conditions grid: every pair, so that the
+#: two mismatches that change the slopes most are seen together.
+GRID_WINDS = (5.0, 10.0, 15.0, 20.0, 25.0)
+GRID_R0 = (0.08, 0.12, 0.16, 0.22, 0.30)
+
+#: The wind and the seeing moved together on a grid around the training atmosphere (one
+#: frozen-flow layer, L0 = 25 m, magnitude 10): where each predictor gains or loses
+#: against the zero-delay loop, cell by cell.
+CONDITIONS_GRID = Study(
+    "conditions-grid", "1", magnitude=10.0, r0=0.16, start_frame=20, n_sequences=150, n_fit=200,
+    generalists=("generalist",),
+    scenarios=tuple(Scenario(f"wind {v:g} m/s, r0 {r0:g} m", wind_speed=v, r0=r0) for v in GRID_WINDS
+                    for r0 in GRID_R0),
+    baselines=REFERENCE_BASELINES,
+    quick={"n_sequences": 6, "n_frames": 40, "n_fit": 30,
+           "scenarios": ("wind 5 m/s, r0 0.08 m", "wind 25 m/s, r0 0.3 m")})
+
+
 def all_studies():
-    """Every study ``python -m aobook reproduce`` runs: the paper's (:data:`STUDIES`), closed loop, conditions."""
-    return {**STUDIES, CLOSED_LOOP.name: CLOSED_LOOP, CONDITIONS.name: CONDITIONS}
+    """Every study ``python -m aobook reproduce`` runs: the paper's (:data:`STUDIES`), closed loop, the conditions."""
+    return {**STUDIES, CLOSED_LOOP.name: CLOSED_LOOP, CONDITIONS.name: CONDITIONS,
+            CONDITIONS_GRID.name: CONDITIONS_GRID}

@@ -61,6 +61,12 @@ def test_the_conditions_study_moves_one_training_condition_at_a_time():
         changed = {field for field in ("r0", "L0", "wind_speeds", "boiling", "boiling_time")
                    if getattr(profile, field) != getattr(frozen, field)}
         assert len(changed) == (0 if name == "frozen flow" else 1), (name, changed)
+    # the grid: every pair of wind and r0, the rest the training atmosphere's
+    grid = studies.all_studies()["conditions-grid"]
+    cells = {(p.wind_speeds[0], p.r0): p for p in (s.layer_profile(grid.r0) for s in grid.scenarios)}
+    assert set(cells) == {(v, r0) for v in studies.GRID_WINDS for r0 in studies.GRID_R0} and len(grid.scenarios) == 25
+    assert all(p.n_layers == 1 and p.L0 == 25.0 and not p.boils for p in cells.values())
+    assert grid.networks() == ("mag10", "generalist") and grid.quick_run().n_sequences < grid.n_sequences
     # the fields added to Scenario are recorded only where set: older entries still match
     assert set(studies.Scenario("x").definition()).isdisjoint({"boiling", "boiling_time", "r0", "L0"})
     assert studies.Scenario("x", r0=0.1, L0=50.0).definition()["r0"] == 0.1
