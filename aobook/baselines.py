@@ -236,6 +236,10 @@ class Baseline:
         loop is reused only while they are unchanged.
     style : dict
         ``color``, ``linestyle`` and ``label`` for matplotlib.
+    knows_atmosphere : bool
+        Whether its fit sees the test's own atmosphere (its wind, seeing, boiling), as the
+        wind-known filter's does; the comparisons of a network that does not know it are
+        with the baselines that do not either (:meth:`Registry.not_knowing_atmosphere`).
     """
 
     name: str
@@ -243,6 +247,7 @@ class Baseline:
     fit: Callable
     constants: dict = field(default_factory=dict)
     style: dict = field(default_factory=dict)
+    knows_atmosphere: bool = False
 
     def fitted(self, data):
         """Fit it for one scenario (its ``fit`` with its ``constants``)."""
@@ -283,6 +288,10 @@ class Registry:
     def items(self):
         """``(name, Baseline)`` pairs in registration order."""
         return self._entries.items()
+
+    def not_knowing_atmosphere(self):
+        """Names of the baselines whose fit does not see the test's atmosphere, in registration order."""
+        return tuple(name for name, baseline in self._entries.items() if not baseline.knows_atmosphere)
 
     def copy(self):
         """A new registry with the same entries, to register more without changing this one."""
@@ -350,7 +359,8 @@ def _fit_wind_bank(data, sequences_per_sector_divisor, sector_frames, rows_per_w
 BASELINES = Registry()
 BASELINES.register(Baseline(
     "wind-known linear", "ridge LMMSE filter fitted on the scenario's own atmosphere and wind schedule",
-    _selected_on("scenario_set"), style={"color": "#CC79A7", "linestyle": ":", "label": "linear, wind-known"}))
+    _selected_on("scenario_set"), style={"color": "#CC79A7", "linestyle": ":", "label": "linear, wind-known"},
+    knows_atmosphere=True))
 BASELINES.register(Baseline(
     "wind-blind linear", "ridge LMMSE filter fitted on the network's random-wind recipe",
     _selected_on("wind_blind_set"), style={"color": "#56B4E9", "linestyle": "-.", "label": "linear, wind-blind"}))

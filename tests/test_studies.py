@@ -164,6 +164,9 @@ def test_every_baseline_of_a_study_is_fitted_and_scored(tmp_path, monkeypatch):
     data = baselines.FittingData(study.config(scenario), study, scenario, study.latency_frames)
     fitted = baselines.BASELINES.fit(study.baselines, data)
     assert list(fitted) == list(study.baselines) == list(baselines.BASELINES)
+    # what each fit sees: only the wind-known filter's sees the test's atmosphere
+    assert baselines.BASELINES.not_knowing_atmosphere() == ("wind-blind linear", "wind-blind EOF", "adaptive",
+                                                            "wind bank")
     assert fitted["wind-blind EOF"].metadata["n_modes"] in (50, 100, 200, 400)
     assert fitted["adaptive"].metadata["prior"]["n_history"] == 2 and len(fitted["wind bank"].members) == 24
     assert fitted["wind-known linear"].metadata["fitting_set"]["seed"] == study.seed + 7001     # never the test's
