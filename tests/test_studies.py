@@ -186,6 +186,18 @@ def _persistence(data):
                            metadata={"fitting_set": None})
 
 
+def _record_scored_loops(monkeypatch):
+    """A list that gets the sorted loop names of every ``score_predictors`` call of ``reproduce``."""
+    scored = []
+    score = studies.score_predictors
+
+    def spy(system, profile, loops, *args, **kwargs):
+        scored.append(sorted(loops))
+        return score(system, profile, loops, *args, **kwargs)
+    monkeypatch.setattr(studies, "score_predictors", spy)
+    return scored
+
+
 def test_a_new_baseline_is_one_registry_entry_and_only_its_loop_is_computed(tmp_path, monkeypatch, capsys):
     """Registered in a copy of the registry, it appears in the scores, the styles and the CLI; nothing is refitted."""
     monkeypatch.setenv("AOBOOK_CACHE", str(tmp_path / "cache"))
@@ -200,13 +212,7 @@ def test_a_new_baseline_is_one_registry_entry_and_only_its_loop_is_computed(tmp_
     monkeypatch.setattr(baselines, "BASELINES", registry)
     grown = dataclasses.replace(study, baselines=("wind-blind linear", "persistence"))
     assert studies.load_results(grown, save) is None                   # its loop is missing
-    scored = []
-    score = studies.score_predictors
-
-    def spy(system, profile, loops, *args, **kwargs):
-        scored.append(sorted(loops))
-        return score(system, profile, loops, *args, **kwargs)
-    monkeypatch.setattr(studies, "score_predictors", spy)
+    scored = _record_scored_loops(monkeypatch)
     monkeypatch.setattr(studies, "STUDIES", {study.name: grown})
     assert cli.main(["reproduce", study.name, "--save", str(save)]) == 0
     assert scored == [["persistence"]]                                  # neither mag10 nor the linear filter again
@@ -234,13 +240,7 @@ def test_loops_stored_without_per_sequence_means_are_rerun_beside_an_added_loop(
     for loop in old["scenarios"]["15 m/s, 0 deg"]["loops"].values():
         loop.pop("per_sequence_mean_nm")
     save.write_text(json.dumps(old))
-    scored = []
-    score = studies.score_predictors
-
-    def spy(system, profile, loops, *args, **kwargs):
-        scored.append(sorted(loops))
-        return score(system, profile, loops, *args, **kwargs)
-    monkeypatch.setattr(studies, "score_predictors", spy)
+    scored = _record_scored_loops(monkeypatch)
     grown = dataclasses.replace(study, generalists=("generalist",))
     after = studies.reproduce(grown, save=save, progress=False)["scenarios"]["15 m/s, 0 deg"]
     assert scored == [["generalist", "mag10", "wind-blind linear"]]
