@@ -59,6 +59,7 @@ project:
     - file: book/two-frame-latency.md
     - file: book/closed-loop.md
     - file: book/linear-predictors.md
+    - file: book/telemetry.md
     - file: book/conditions.md
     - file: book/reproduction.md
 site:

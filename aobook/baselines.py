@@ -33,10 +33,13 @@ import numpy as np
 from tqdm import tqdm
 
 from aobook.datasets import TrainingSetSpec, generate_slopes, time_reversed
+from aobook.atmosphere import phase_frames
 from aobook.loop import simulate
-from aobook.predictors import AdaptivePredictor, LinearPredictor, PredictorBank, wind_sectors
+from aobook.predictors import (AdaptivePredictor, FrozenFlowPredictor, KalmanPredictor, LinearPredictor,
+                               PredictorBank, wind_sectors)
 from aobook.results import jsonable
 from aobook.wfs import n_slopes as wfs_n_slopes
+from aobook.wfs import slope_noise_covariance
 
 __all__ = ["BASELINES", "Baseline", "FittingData", "REFERENCE_BASELINES", "Registry", "reference_predictors",
            "wind_bank", "wind_blind_spec", "wind_known_spec"]
@@ -44,6 +47,9 @@ __all__ = ["BASELINES", "Baseline", "FittingData", "REFERENCE_BASELINES", "Regis
 #: Offset of a scenario's fitting set's seed from its study's test seed, so that the
 #: fitting sequences are never the test's.
 SCENARIO_SET_SEED_OFFSET = 7001
+
+#: Offset of the seed of the phase frames that measure a scenario's slope noise.
+NOISE_SET_SEED_OFFSET = 7002
 
 
 def wind_known_spec(wind_speed, wind_direction, n_sequences=1500, n_frames=60, seed=7001, r0=0.16, L0=25.0):
@@ -210,6 +216,20 @@ class FittingData:
                             "n_frames": study.n_frames, "seed": seed}
 
     @cached_property
+    def noise_covariance(self):
+        """``(covariance, description)``: the slope noise of the scenario's sensor (arcsec^2, (n_slopes, n_slopes)).
+
+        From the sensor model (:func:`aobook.wfs.slope_noise_covariance`): 10 x 100
+        phase frames of the scenario's atmosphere, measured by its WFS and by the
+        noise-free twin. What a Kalman filter's measurement model needs.
+        """
+        seed = self.study.seed + NOISE_SET_SEED_OFFSET
+        profile = self.scenario.layer_profile(self.study.r0)
+        speed, direction = self.scenario.winds(10, 100)
+        phase = phase_frames(profile, self.config, 10, 100, seed=seed, wind_speed=speed, wind_direction=direction)
+        return slope_noise_covariance(self.config, phase, seed=seed), {"n_frames": 1000, "seed": seed}
+
+    @cached_property
     def wind_blind_set(self):
         """``(slopes, description)``: ``study.n_fit`` sequences of the random-wind recipe and their reversals."""
         spec = wind_blind_spec(n_sequences=self.study.n_fit)
@@ -355,6 +375,39 @@ def _fit_wind_bank(data, sequences_per_sector_divisor, sector_frames, rows_per_w
     return bank
 
 
+def _fit_kalman(data, n_transient, max_root):
+    """The modal Kalman predictor, identified on the scenario's own telemetry.
+
+    One AR(2) model per KL mode of :attr:`FittingData.scenario_set` (every mode), its
+    measurement noise from the sensor model (:attr:`FittingData.noise_covariance`): the
+    telemetry a telescope records of the conditions it is in, so its fit sees the
+    test's atmosphere, as the wind-known filter's does.
+    """
+    slopes, fitting_set = data.scenario_set
+    noise, noise_set = data.noise_covariance
+    t0 = time.perf_counter()
+    predictor = KalmanPredictor.fit(slopes, noise, latency_frames=data.latency_frames, n_transient=n_transient,
+                                    max_root=max_root)
+    predictor.metadata.update(fit_s=time.perf_counter() - t0, fitting_set=fitting_set, noise_set=noise_set)
+    return predictor
+
+
+def _fit_frozen_flow(data, lags, forgetting):
+    """The frozen-flow predictor, its lag and forgetting time tuned on the random-wind recipe.
+
+    It measures the wind on each test sequence as it runs
+    (:class:`~aobook.predictors.FrozenFlowPredictor`); :meth:`~aobook.predictors.FrozenFlowPredictor.tune`
+    chooses its two constants by prediction error on :attr:`FittingData.wind_blind_set`,
+    which holds no test wind.
+    """
+    slopes, fitting_set = data.wind_blind_set
+    t0 = time.perf_counter()
+    predictor = FrozenFlowPredictor.tune(slopes, data.config, latency_frames=data.latency_frames, lags=lags,
+                                         forgetting=forgetting)
+    predictor.metadata.update(fit_s=time.perf_counter() - t0, fitting_set=fitting_set)
+    return predictor
+
+
 #: Every baseline the studies can run, in the order tables and figures list them.
 BASELINES = Registry()
 BASELINES.register(Baseline(
@@ -377,6 +430,14 @@ BASELINES.register(Baseline(
     _fit_wind_bank, constants={"sequences_per_sector_divisor": 3, "sector_frames": 60, "rows_per_weight": 4,
                                "max_history": 8},
     style={"color": "#000000", "linestyle": "-", "label": "wind bank"}))
+BASELINES.register(Baseline(
+    "kalman", "modal Kalman predictor, an AR(2) per KL mode identified on the scenario's own telemetry",
+    _fit_kalman, constants={"n_transient": 200, "max_root": 0.999},
+    style={"color": "#117733", "linestyle": "--", "label": "Kalman (AR(2) per mode)"}, knows_atmosphere=True))
+BASELINES.register(Baseline(
+    "frozen flow", "slope maps shifted by the wind measured online from their cross-correlation",
+    _fit_frozen_flow, constants={"lags": (2, 4, 6, 8), "forgetting": (20.0, 50.0, 100.0)},
+    style={"color": "#999933", "linestyle": ":", "label": "frozen flow (wind measured)"}))
 
 #: The two lines every predictor is judged between (``DESIGN.md``): what knowing the
 #: atmosphere is worth, and what a predictor that does not know it must beat.

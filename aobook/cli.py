@@ -181,6 +181,7 @@ def _calibration(args):
 def _reproduce(args):
     from aobook.evaluation import check_protocol
     from aobook.studies import all_studies, reproduce
+    from aobook.telemetry import TelemetryStudy
 
     known = all_studies()
 
@@ -203,7 +204,8 @@ def _reproduce(args):
         if args.sequences is not None:
             check_protocol(args.sequences, study.n_frames, study.start_frame, study.latency_frames,
                            names=_PROTOCOL_FLAGS)
-            study = dataclasses.replace(study, n_sequences=args.sequences)
+            size = "n_runs" if isinstance(study, TelemetryStudy) else "n_sequences"
+            study = dataclasses.replace(study, **{size: args.sequences})
         save = args.save if args.save and not args.all else None
         try:
             study = study.on(args.system)

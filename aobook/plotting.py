@@ -41,7 +41,8 @@ __all__ = [
 
 #: Colour of each correction loop (Okabe-Ito palette). ``linear`` is for the linear
 #: predictors of the early chapters, ``two-step`` for the LSTM applied twice,
-#: ``generalist`` for the network trained across conditions; each
+#: ``generalist`` for the network trained across conditions, the last three for the
+#: filters the telemetry study fits on a run's own slopes; each
 #: baseline of :data:`aobook.baselines.BASELINES` has its own style there.
 LOOP_COLORS = {
     "zero-delay": "#0072B2",   # blue
@@ -51,6 +52,9 @@ LOOP_COLORS = {
     "two-step": "#E69F00",     # orange
     "generalist": "#E69F00",   # orange too: no figure shows both
     "open-loop": "#7F7F7F",    # grey: the uncorrected phase
+    "telemetry-lmmse": "#AA4499",  # purple (Tol)
+    "sliding-lmmse": "#44AA99",    # teal (Tol)
+    "rls": "#332288",              # indigo (Tol)
 }
 
 #: Line style of each loop, so that the figures also read in grey scale.
@@ -62,6 +66,9 @@ LOOP_LINESTYLES = {
     "two-step": ":",
     "generalist": "-",
     "open-loop": "-",
+    "telemetry-lmmse": "-",
+    "sliding-lmmse": "-.",
+    "rls": "--",
 }
 
 #: Legend label of each loop.
@@ -73,6 +80,9 @@ LOOP_LABELS = {
     "two-step": "two-step LSTM",
     "generalist": "LSTM generalist",
     "open-loop": "uncorrected",
+    "telemetry-lmmse": "LMMSE on the run's first T s",
+    "sliding-lmmse": "LMMSE on a sliding window",
+    "rls": "recursive least squares",
 }
 
 

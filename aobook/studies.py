@@ -39,6 +39,7 @@ from aobook.metrics import standard_error
 from aobook.predictors import IteratedPredictor, StreamingLSTM, load_predictor
 from aobook.provenance import sha256
 from aobook.results import ResultsFile, jsonable
+from aobook.telemetry import TELEMETRY, TelemetryStudy, load_telemetry, reproduce_telemetry
 from aobook.wfs import n_slopes
 
 __all__ = ["CLOSED_LOOP", "DATA", "PAPER_FIGURES", "SCHEMA", "STUDIES", "ClosedLoopScenario", "ClosedLoopStudy",
@@ -326,8 +327,8 @@ _DIRECTIONS = (0.0, 45.0, 10.0, 40.0, 0.0, 35.0, 15.0, 45.0, 5.0)
 #: noise dominates our loop as it did the paper's at magnitude 10.
 _MAGNITUDES = tuple(float(m) for m in range(5, 15))
 
-#: The baselines of every study: the five of :data:`aobook.baselines.BASELINES`.
-_ALL_BASELINES = ("wind-known linear", "wind-blind linear", "wind-blind EOF", "adaptive", "wind bank")
+#: The baselines of the paper's studies: every one of :data:`aobook.baselines.BASELINES`.
+_ALL_BASELINES = tuple(registry.BASELINES)
 
 
 def _means(scenario=None, kind="absolute", **loops):
@@ -472,6 +473,8 @@ def load_results(study, path=None):
     weights on disk now and the baselines' current constants. Loops and scenarios the
     study does not ask for may be there too.
     """
+    if isinstance(study, TelemetryStudy):
+        return load_telemetry(study, path)
     if isinstance(study, ClosedLoopStudy):
         record = _store(study, path).load()
         if record is None or not all(_closed_loop_valid(record["scenarios"].get(s.name), study, s)
@@ -610,6 +613,8 @@ def reproduce(study, save=None, progress=True, command="", scenarios=None):
     dict
         The record written (every scenario in the file, not only this run's).
     """
+    if isinstance(study, TelemetryStudy):
+        return reproduce_telemetry(study, save=save, progress=progress, command=command, scenarios=scenarios)
     check_protocol(study.n_sequences, study.n_frames, study.start_frame, study.latency_frames)
     names = [s.name for s in study.scenarios]
     if scenarios is not None:
@@ -982,6 +987,7 @@ CONDITIONS_GRID = Study(
 
 
 def all_studies():
-    """Every study ``python -m aobook reproduce`` runs: the paper's (:data:`STUDIES`), closed loop, the conditions."""
+    """Every study ``python -m aobook reproduce`` runs: the paper's (:data:`STUDIES`), closed loop, the
+    conditions, telemetry."""
     return {**STUDIES, CLOSED_LOOP.name: CLOSED_LOOP, CONDITIONS.name: CONDITIONS,
-            CONDITIONS_GRID.name: CONDITIONS_GRID}
+            CONDITIONS_GRID.name: CONDITIONS_GRID, TELEMETRY.name: TELEMETRY}

@@ -12,8 +12,10 @@ and its torch backend), for ``torch.lstm_cell`` and for ``torch.nn.LSTM`` called
 per frame with its state carried over, and for the predictors that are not networks, all
 in the same run: the linear (LMMSE or EOF) filter :class:`aobook.predictors.LinearPredictor` at the history lengths its
 validation split usually picks, the :class:`aobook.predictors.AdaptivePredictor` that
-learns on the sequence (its solve amortised), and a 24-filter
-:class:`aobook.predictors.PredictorBank`; against the 6.67 ms frame period at 150 Hz.
+learns on the sequence (its solve amortised), a 24-filter
+:class:`aobook.predictors.PredictorBank`, the modal :class:`aobook.predictors.KalmanPredictor`,
+the :class:`aobook.predictors.FrozenFlowPredictor` and the
+:class:`aobook.predictors.SlidingLinearPredictor` of the telemetry study; against the 6.67 ms frame period at 150 Hz.
 
 Training: samples per second (best and median of chunks of batches) of forward,
 backward and Adam step on random data of the paper's shape (29 frames of 72 slopes), at
@@ -36,11 +38,15 @@ import time
 import numpy as np
 import torch
 
+from aobook.config import SystemConfig
 from aobook.predictors import (
     AdaptivePredictor,
+    FrozenFlowPredictor,
+    KalmanPredictor,
     LinearPredictor,
     LSTMPredictor,
     PredictorBank,
+    SlidingLinearPredictor,
     StreamingLSTM,
     flop_table,
     step_time_us,
@@ -111,6 +117,16 @@ def streaming(model, n_frames):
     # as the studies run it (aobook.baselines.wind_bank's defaults): 8 frames, a soft mix
     others["PredictorBank, 24 filters of 8 frames, soft mix"] = PredictorBank(
         {k: random_filter(8) for k in range(24)}, weighting="soft", temperature=0.2)
+    # the telemetry yardsticks: a modal Kalman filter on every mode, the frozen-flow predictor of the
+    # system, the sliding-window filter as the telemetry study tunes it (its refit amortised)
+    n = model.n_slopes
+    others["KalmanPredictor, AR(2) on 72 modes"] = KalmanPredictor(
+        np.linalg.qr(rng.standard_normal((n, n)))[0], np.zeros(n), np.full(n, 1.5), np.full(n, -0.6),
+        np.full(n, 1e-4), np.full(n, 1e-4))
+    others["FrozenFlowPredictor, lag 2"] = FrozenFlowPredictor.from_config(SystemConfig(), lag_frames=2)
+    for n_history, window_s in ((2, 3), (5, 30)):          # refitted every second
+        others[f"SlidingLinearPredictor, {n_history} frames, {window_s} s window"] = SlidingLinearPredictor(
+            n, n_history=n_history, window_frames=150 * window_s, refit_every=150)
     for label, predictor in others.items():
         # the adaptive filter's cost changes as it learns: step_time_us times it from a warm state
         results[label] = step_time_us(predictor, n_frames, n_repeats=max(1, n_frames // 250), n_warmup=200)

@@ -115,3 +115,48 @@ def test_the_sensor_models_noise_covariance():
     assert 12.0 < rms_mas[10.0] < 30.0
     with pytest.raises(ValueError, match="at least 2"):
         slope_noise_covariance(config, phase[0, :1])
+
+
+def test_a_non_stationary_estimate_is_projected_onto_the_nearest_stationary_model():
+    """A random walk (a slow mode on little telemetry looks like one) gets roots of modulus max_root
+    and a driving variance that keeps the variance it was measured with."""
+    rng = np.random.default_rng(12)
+    walk = np.cumsum(rng.standard_normal((1, 400, 1)), axis=1)
+    model = KalmanPredictor.fit(walk, np.zeros((1, 1)), remove_mean=False, max_root=0.99)
+    roots = np.abs(np.roots([1.0, -model.phi1[0], -model.phi2[0]]))
+    assert model.metadata["n_modes_projected"] == 1 and roots.max() == pytest.approx(0.99, rel=1e-9)
+    phi1, phi2, q = model.phi1[0], model.phi2[0], model.q[0]
+    variance = q * (1 - phi2) / ((1 + phi2) * ((1 - phi2) ** 2 - phi1 ** 2))
+    assert variance == pytest.approx(np.mean(walk ** 2), rel=1e-9)
+    with pytest.raises(ValueError, match="max_root"):
+        KalmanPredictor.fit(walk, np.zeros((1, 1)), max_root=1.0)
+
+
+def test_a_fixed_basis_is_used_as_given_and_must_be_orthonormal():
+    slopes, _ = _ar2_slopes(8, 200, 0.1, seed=13)
+    basis, _ = np.linalg.qr(np.random.default_rng(1).standard_normal((3, 3)))
+    model = KalmanPredictor.fit(slopes, 0.01 * np.eye(3), modes=basis)
+    np.testing.assert_array_equal(model.modes, basis)
+    assert model.metadata["basis"] == "a fixed basis"
+    with pytest.raises(ValueError, match="orthonormal"):
+        KalmanPredictor.fit(slopes, 0.01 * np.eye(3), modes=2 * basis)
+
+
+def test_on_simulated_telemetry_it_beats_persistence_on_every_mode():
+    """Identified on the first 10 s of a 20 s run at magnitude 10 (15 m/s), the Kalman predictor's
+    error against the noise-free slopes is below persistence's on every one of the 72 KL modes."""
+    from aobook.long_runs import LongRun
+    from aobook.wfs import ShackHartmann
+
+    config = SystemConfig(magnitude=10.0)
+    run = LongRun(config, 1, 3000, 15.0, 0.0, seed=5)
+    measured = run.measure(ShackHartmann(config))
+    clean = run.measure(ShackHartmann(config.replace(noise=False)))
+    noise = slope_noise_covariance(config, run.phase(0, 300)[0], seed=3)
+    model = KalmanPredictor.fit(measured[:, :1500], noise, remove_mean=False)
+    predicted = predict_sequences(model, measured)
+    later = slice(1600, 3000)
+    kalman = np.mean(((predicted[0, later] - clean[0, later]) @ model.modes) ** 2, axis=0)
+    persistence = np.mean(((measured[0, later.start - 1:later.stop - 1] - clean[0, later]) @ model.modes) ** 2,
+                          axis=0)
+    assert np.all(kalman < persistence)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from aobook.predictors import (AdaptivePredictor, FrozenFlowPredictor, IteratedPredictor, KalmanPredictor,
-                               LinearPredictor, LSTMPredictor, PredictorBank, StreamingLSTM, predict_sequences,
-                               predictor_classes)
+                               LinearPredictor, LSTMPredictor, PredictorBank, SlidingLinearPredictor, StreamingLSTM,
+                               predict_sequences, predictor_classes)
 
 N_SLOPES = 8
 
@@ -52,6 +52,9 @@ BUILDERS = {
     "aobook.predictors.frozen_flow.FrozenFlowPredictor": [
         lambda: _frozen_flow(lag_frames=2, forgetting_frames=5.0),
         lambda: _frozen_flow(latency_frames=2, lag_frames=1, prior_wind=(20.0, 30.0))],
+    "aobook.predictors.sliding.SlidingLinearPredictor": [
+        lambda: SlidingLinearPredictor(N_SLOPES, n_history=2, window_frames=6, refit_every=3),
+        lambda: SlidingLinearPredictor(N_SLOPES, n_history=1, latency_frames=2, window_frames=4, refit_every=4)],
     "aobook.predictors.streaming.IteratedPredictor": [lambda: IteratedPredictor(_lstm(), n_steps=2),
                                                       lambda: IteratedPredictor(_linear(2, 6), n_steps=3)],
 }

@@ -166,10 +166,14 @@ def test_every_baseline_of_a_study_is_fitted_and_scored(tmp_path, monkeypatch):
     assert list(fitted) == list(study.baselines) == list(baselines.BASELINES)
     # what each fit sees: only the wind-known filter's sees the test's atmosphere
     assert baselines.BASELINES.not_knowing_atmosphere() == ("wind-blind linear", "wind-blind EOF", "adaptive",
-                                                            "wind bank")
+                                                            "wind bank", "frozen flow")
     assert fitted["wind-blind EOF"].metadata["n_modes"] in (50, 100, 200, 400)
     assert fitted["adaptive"].metadata["prior"]["n_history"] == 2 and len(fitted["wind bank"].members) == 24
     assert fitted["wind-known linear"].metadata["fitting_set"]["seed"] == study.seed + 7001     # never the test's
+    assert fitted["kalman"].metadata["fitting_set"]["seed"] == study.seed + 7001
+    assert fitted["kalman"].metadata["noise_set"]["seed"] == study.seed + 7002
+    assert fitted["frozen flow"].metadata["lag_frames"] in (2, 4, 6, 8)
+    assert len(fitted["frozen flow"].metadata["selection"]) == 12
     record = studies.reproduce(study, save=tmp_path / "all.json", progress=False)
     entry = record["scenarios"]["15 m/s, 0 deg"]
     assert set(entry["loops"]) == {"zero-delay", "delayed", "mag10", "generalist", *baselines.BASELINES}

@@ -23,6 +23,8 @@ One module per concept:
   measurement noise from the sensor model (the open-loop half of LQG).
 - :mod:`aobook.predictors.frozen_flow`: :class:`FrozenFlowPredictor`, the slope maps
   translated by a wind estimated from the running lag-k cross-correlation of the telemetry.
+- :mod:`aobook.predictors.sliding`: :class:`SlidingLinearPredictor`, the LMMSE filter
+  refitted as it runs on a sliding window of its own telemetry.
 - :mod:`aobook.predictors.storage`: :func:`save_predictor` and :func:`load_predictor`,
   weights with JSON metadata, written atomically and checked on load.
 
@@ -46,6 +48,7 @@ from aobook.predictors.lstm import (
     format_lstm_info,
     lstm_flop,
 )
+from aobook.predictors.sliding import SlidingLinearPredictor
 from aobook.predictors.storage import load_predictor, save_predictor
 from aobook.predictors.streaming import IteratedPredictor, StreamingLSTM, predict_sequences, step_time_us
 
@@ -59,6 +62,7 @@ __all__ = [
     "LSTMPredictor",
     "LinearPredictor",
     "PredictorBank",
+    "SlidingLinearPredictor",
     "StreamingLSTM",
     "StreamingPredictor",
     "count_parameters",

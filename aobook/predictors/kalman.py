@@ -161,7 +161,8 @@ class KalmanPredictor(StreamingPredictor):
         self.reset(1)
 
     @classmethod
-    def fit(cls, slopes, noise_covariance, latency_frames=1, n_modes=None, n_transient=200):
+    def fit(cls, slopes, noise_covariance, latency_frames=1, n_modes=None, n_transient=200, remove_mean=True,
+            modes=None, max_root=0.999):
         """Identify the modes and each mode's AR(2) model from telemetry.
 
         Parameters
@@ -175,10 +176,26 @@ class KalmanPredictor(StreamingPredictor):
             Horizon L.
         n_modes : int, optional
             KL modes kept (default: all ``n_slopes``). A mode whose autocovariance is
-            not left positive by the noise correction, or is not that of a stationary
-            process, is predicted as its mean (zero).
+            not left positive by the noise correction is predicted as its mean (zero).
         n_transient : int
             Frames of time-varying gains.
+        remove_mean : bool
+            Estimate the slopes' mean and model the modes about it (default). False
+            takes the mean as zero, as it is for turbulence: a fit on a few seconds of
+            telemetry needs it, since the mean over so short a time is mostly the slowest
+            modes' own turbulence.
+        modes : array, shape (n_slopes, k), optional
+            A fixed modal basis (orthonormal columns), e.g. the KL modes of simulated
+            slopes, instead of the eigenvectors of ``slopes``' own covariance. On a few
+            seconds of telemetry the smallest sample eigenvalues fall far below the
+            modes' true variance (there are barely more frames than slopes), and a mode
+            measured below its noise is predicted as zero.
+        max_root : float
+            Largest modulus of a mode's AR(2) roots, below 1. An estimate outside it (a
+            slow mode on little telemetry can look non-stationary) has both roots scaled
+            onto it and its driving variance set so that its variance stays the one
+            measured: the nearest stationary model, which predicts the mode as nearly
+            persistent instead of not at all.
 
         Returns
         -------
@@ -193,32 +210,52 @@ class KalmanPredictor(StreamingPredictor):
         if noise_covariance.shape != (n_slopes, n_slopes):
             raise ValueError(f"noise_covariance has shape {noise_covariance.shape}; expected "
                              f"({n_slopes}, {n_slopes})")
-        n_modes = n_slopes if n_modes is None else int(n_modes)
-        if not 1 <= n_modes <= n_slopes:
-            raise ValueError(f"n_modes = {n_modes!r} must be in [1, {n_slopes}]")
-        mean = slopes.mean(axis=(0, 1))
+        if not 0.0 < max_root < 1.0:
+            raise ValueError(f"max_root = {max_root!r} must be in (0, 1)")
+        mean = slopes.mean(axis=(0, 1)) if remove_mean else np.zeros(n_slopes)
         centred = slopes - mean
-        flat = centred.reshape(-1, n_slopes)
-        values, vectors = np.linalg.eigh(flat.T @ flat / len(flat))
-        modes = vectors[:, np.argsort(values)[::-1][:n_modes]]
+        if modes is None:
+            n_modes = n_slopes if n_modes is None else int(n_modes)
+            if not 1 <= n_modes <= n_slopes:
+                raise ValueError(f"n_modes = {n_modes!r} must be in [1, {n_slopes}]")
+            flat = centred.reshape(-1, n_slopes)
+            values, vectors = np.linalg.eigh(flat.T @ flat / len(flat))
+            modes = vectors[:, np.argsort(values)[::-1][:n_modes]]
+            basis = "KL modes of the telemetry"
+        else:
+            modes = np.asarray(modes, dtype=np.float64)
+            if modes.ndim != 2 or modes.shape[0] != n_slopes or not np.allclose(modes.T @ modes, np.eye(modes.shape[1]),
+                                                                                 atol=1e-8):
+                raise ValueError(f"modes must have orthonormal columns of length {n_slopes}; got shape "
+                                 f"{modes.shape}")
+            n_modes = modes.shape[1]
+            basis = "a fixed basis"
         y = centred @ modes                                        # (n_seq, n_frames, n_modes)
         c = [np.mean(y[:, lag:] * y[:, :y.shape[1] - lag], axis=(0, 1)) for lag in range(3)]
         r = np.einsum("sm,st,tm->m", modes, noise_covariance, modes)
         g0 = c[0] - r
-        usable = (g0 > 0) & (np.abs(c[1]) < g0)
+        usable = g0 > 0
         phi1, phi2, q = np.zeros(n_modes), np.zeros(n_modes), np.ones(n_modes)
         if usable.any():
-            phi1[usable], phi2[usable], q[usable] = ar2_from_autocovariance(g0[usable], c[1][usable],
-                                                                            c[2][usable])
-        # a mode without usable turbulence is predicted as zero: no dynamics, a negligible
-        # driving variance against its noise, so its gain is zero to rounding
+            g = g0[usable]
+            rho1 = np.clip(c[1][usable] / g, -max_root, max_root)
+            rho2 = np.clip(c[2][usable] / g, -1.0, 1.0)
+            phi1[usable], phi2[usable], _ = ar2_from_autocovariance(g, rho1 * g, rho2 * g)
+        # the nearest stationary model: both roots of z^2 - phi1 z - phi2 scaled onto max_root
+        roots = np.abs(np.stack([np.roots([1.0, -a, -b]) for a, b in zip(phi1, phi2)]))
+        largest = roots.max(axis=1)
+        projected = usable & (largest > max_root)
+        scale = np.where(projected, max_root / np.maximum(largest, 1e-300), 1.0)
+        phi1, phi2 = phi1 * scale, phi2 * scale ** 2
+        # the driving variance that gives each mode the variance it was measured with
+        q[usable] = (g0 * (1 + phi2) * ((1 - phi2) ** 2 - phi1 ** 2) / (1 - phi2))[usable]
+        # a mode without turbulence above its noise is predicted as zero: no dynamics, a
+        # negligible driving variance against its noise, so its gain is zero to rounding
         q[~usable] = 1e-12 * np.maximum(r[~usable], 1e-30)
-        stationary = (np.abs(phi2) < 1) & (np.abs(phi1) < 1 - phi2)
-        phi1[~stationary], phi2[~stationary] = 0.0, 0.0
-        q[usable & ~stationary] = g0[usable & ~stationary]        # white, with the turbulence's variance
-        metadata = {"kind": "modal Kalman, AR(2) per KL mode", "n_modes": n_modes, "latency_frames": latency_frames,
-                    "n_sequences": int(slopes.shape[0]), "n_frames": int(slopes.shape[1]),
-                    "n_modes_without_dynamics": int(np.sum(~usable | ~stationary))}
+        metadata = {"kind": "modal Kalman, AR(2) per mode", "basis": basis, "n_modes": n_modes,
+                    "latency_frames": latency_frames, "n_sequences": int(slopes.shape[0]),
+                    "n_frames": int(slopes.shape[1]), "remove_mean": remove_mean, "max_root": max_root,
+                    "n_modes_without_turbulence": int(np.sum(~usable)), "n_modes_projected": int(np.sum(projected))}
         return cls(modes, mean, phi1, phi2, q, r, latency_frames=latency_frames, n_transient=n_transient,
                    metadata=metadata)
 

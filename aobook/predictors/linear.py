@@ -75,12 +75,34 @@ def _normal_equations(slopes, n_history, latency_frames, first_target=None):
     return gram, cross, n_rows
 
 
-def _solve(gram, cross, ridge):
-    """Ridge solution; ``ridge`` is relative to the mean diagonal of the slope block of ``gram``."""
+def _solve(gram, cross, ridge, towards=None, constant=True):
+    """Ridge solution; ``ridge`` is relative to the mean diagonal of the slope block of ``gram``.
+
+    ``towards`` (weights of the slope rows, ``(n - 1, n_slopes)``) is what the ridge
+    shrinks the slope rows to instead of zero, e.g. :func:`persistence`. With
+    ``constant=False`` the constant's weight is zero (the slopes are zero-mean), which a
+    fit on a few seconds of telemetry needs: their mean over so short a time is turbulence.
+    """
     n = len(gram)
     penalty = ridge * np.trace(gram[:-1, :-1]) / (n - 1)
-    regularised = gram + penalty * np.diag(np.r_[np.ones(n - 1), 0.0])  # the constant is not shrunk
-    return np.linalg.solve(regularised, cross)
+    if towards is None and constant:
+        regularised = gram + penalty * np.diag(np.r_[np.ones(n - 1), 0.0])  # the constant is not shrunk
+        return np.linalg.solve(regularised, cross)
+    keep = n if constant else n - 1
+    prior = np.zeros((keep, cross.shape[1]))
+    if towards is not None:
+        prior[:n - 1] = towards
+    g = gram[:keep, :keep]
+    diagonal = np.r_[np.full(n - 1, penalty), np.zeros(keep - (n - 1))]
+    weights = prior + np.linalg.solve(g + np.diag(diagonal), cross[:keep] - g @ prior)
+    return weights if constant else np.vstack([weights, np.zeros((1, cross.shape[1]))])
+
+
+def persistence(n_history, n_slopes):
+    """The slope rows of the persistence filter ``s_{t+L} = s_t``, ``(n_history * n_slopes, n_slopes)``."""
+    rows = np.zeros((n_history * n_slopes, n_slopes))
+    rows[:n_slopes] = np.eye(n_slopes)
+    return rows
 
 
 def _centred(gram, cross):
