@@ -26,6 +26,10 @@ frozen flow at the given wind. A wind whose direction drifts turns the grid with
 translation (about 1e-3 of it for 20 deg a minute), which leaves the flow frozen to that
 accuracy.
 
+Telescopes shake: :class:`Vibration` lines add a tip-tilt that oscillates at a frequency
+wandering slowly about its centre (an Ornstein-Uhlenbeck process), as reported on CANARY
+and SPHERE, to every frame of a run.
+
 Each frame's phase is sampled as an axis-aligned window about the pupil's centre
 (:meth:`~aobook.atmosphere.PeriodicScreens.sample`) and interpolated on the rotated grid
 by a cubic spline, chunk by chunk, so that a run's phase never has to be held whole: the
@@ -36,6 +40,7 @@ phase made again from the same seed (:meth:`LongRun.score`).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.ndimage
@@ -43,9 +48,9 @@ import torch
 from tqdm import tqdm
 
 from aobook.atmosphere import PeriodicScreens
-from aobook.config import check_positive
+from aobook.config import ARCSEC, check_positive
 
-__all__ = ["LongRun", "lattice_direction"]
+__all__ = ["LongRun", "Vibration", "lattice_direction"]
 
 #: Screen sides tried, smallest first (pixels): 2048 is 77 m at the book's pupil sampling.
 SCREEN_SIDES = (2048, 4096, 8192)
@@ -55,6 +60,56 @@ TAP_MARGIN = 8
 
 #: Frames of phase made at once per run.
 CHUNK_FRAMES = 200
+
+
+#: Wavelength of the phase (m): the screens are in rad at 500 nm.
+PHASE_WAVELENGTH = 500e-9
+
+
+@dataclass(frozen=True)
+class Vibration:
+    """A tip-tilt vibration line of the telescope.
+
+    The angle on sky along ``direction_deg`` is ``sqrt(2) rms_mas sin(2 pi int f dt + phi_0)``,
+    its frequency ``f`` an Ornstein-Uhlenbeck process about ``frequency_hz`` with standard
+    deviation ``wander_hz`` and correlation time ``wander_time_s``; ``phi_0`` is random.
+
+    Parameters
+    ----------
+    frequency_hz : float
+        Centre frequency (Hz), below the Nyquist frequency of the loop.
+    rms_mas : float
+        RMS angle on sky (mas).
+    direction_deg : float
+        Axis of the oscillation on sky (deg from x).
+    wander_hz, wander_time_s : float
+        Standard deviation (Hz) and correlation time (s) of the frequency's wander.
+    """
+
+    frequency_hz: float
+    rms_mas: float
+    direction_deg: float = 0.0
+    wander_hz: float = 0.5
+    wander_time_s: float = 2.0
+
+    def angles(self, n_runs, n_frames, frame_rate, rng):
+        """Angle on sky along x and y of every frame (rad, (n_runs, n_frames, 2))."""
+        if not 0 < self.frequency_hz < frame_rate / 2:
+            raise ValueError(f"frequency_hz = {self.frequency_hz!r} must be in (0, {frame_rate / 2:g}) Hz, "
+                             f"below the Nyquist frequency at {frame_rate:g} Hz")
+        check_positive("rms_mas", self.rms_mas, "mas")
+        dt = 1.0 / frame_rate
+        decay = math.exp(-dt / self.wander_time_s)
+        wander = np.empty((n_runs, n_frames))
+        wander[:, 0] = self.wander_hz * rng.standard_normal(n_runs)
+        kicks = self.wander_hz * math.sqrt(1 - decay ** 2) * rng.standard_normal((n_runs, n_frames))
+        for t in range(1, n_frames):
+            wander[:, t] = decay * wander[:, t - 1] + kicks[:, t]
+        frequency = np.maximum(self.frequency_hz + wander, 0.0)
+        phase = rng.uniform(0, 2 * np.pi, (n_runs, 1)) + 2 * np.pi * np.cumsum(frequency, axis=1) * dt
+        angle = math.sqrt(2) * self.rms_mas * 1e-3 * ARCSEC * np.sin(phase)
+        axis = np.array([math.cos(math.radians(self.direction_deg)), math.sin(math.radians(self.direction_deg))])
+        return angle[..., None] * axis
 
 
 def lattice_direction(n_screen, footprint_px, length_px):
@@ -105,7 +160,9 @@ class LongRun:
     r0, L0 : float
         Fried parameter (m at 500 nm) and outer scale (m).
     seed : int
-        Seed of the screens, their starting points and the WFS noise.
+        Seed of the screens, their starting points, the WFS noise and the vibrations.
+    vibrations : sequence of Vibration
+        Tip-tilt lines added to every frame (none by default).
 
     Attributes
     ----------
@@ -117,7 +174,8 @@ class LongRun:
         ``s_t``, the distance travelled before frame t (pixels).
     """
 
-    def __init__(self, config, n_runs, n_frames, wind_speed, wind_direction, r0=0.16, L0=25.0, seed=0):
+    def __init__(self, config, n_runs, n_frames, wind_speed, wind_direction, r0=0.16, L0=25.0, seed=0,
+                 vibrations=()):
         for name, value in (("n_runs", n_runs), ("n_frames", n_frames)):
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"{name} = {value!r} must be an integer >= 1")
@@ -155,6 +213,11 @@ class LongRun:
         self._noise_seed = int(rng.integers(2**62))
         self.start = rng.uniform(0, side, size=(self.n_runs, 2))
         self._screens = None
+        self.vibrations = tuple(vibrations)
+        vibration_rng = np.random.default_rng(int(rng.integers(2**62)))
+        #: Tip-tilt of the vibrations on sky, (n_runs, n_frames, 2) in rad; zero without them.
+        self.vibration_angles = sum((line.angles(self.n_runs, self.n_frames, config.frame_rate, vibration_rng)
+                                     for line in self.vibrations), np.zeros((self.n_runs, self.n_frames, 2)))
 
     def _per_frame(self, value, name):
         value = np.asarray(value, dtype=float)
@@ -220,7 +283,13 @@ class LongRun:
             cos, sin = math.cos(angle), math.sin(angle)
             coords = np.stack([sin * gx + cos * gy + half, cos * gx - sin * gy + half])
             out[k] = scipy.ndimage.map_coordinates(window, coords, order=3, mode="nearest")
-        return out.reshape(self.n_runs, stop - start, n_pupil, n_pupil)
+        out = out.reshape(self.n_runs, stop - start, n_pupil, n_pupil)
+        if self.vibrations:               # a tilt theta is the path theta . x, in rad of phase at 500 nm
+            metres = grid * self.config.pixel_scale
+            tilt = self.vibration_angles[:, start:stop] * (2 * np.pi / PHASE_WAVELENGTH)
+            out += (tilt[..., 0, None, None] * metres[None, None, None, :]
+                    + tilt[..., 1, None, None] * metres[None, None, :, None]).astype(np.float32)
+        return out
 
     def _chunks(self):
         return [(lo, min(lo + CHUNK_FRAMES, self.n_frames)) for lo in range(0, self.n_frames, CHUNK_FRAMES)]

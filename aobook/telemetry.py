@@ -43,7 +43,7 @@ from tqdm import tqdm
 from aobook.baselines import reference_predictors, wind_blind_spec
 from aobook.config import SystemConfig
 from aobook.datasets import generate_slopes, time_reversed
-from aobook.long_runs import LongRun
+from aobook.long_runs import LongRun, Vibration
 from aobook.loop import OpenLoopAO, delayed
 from aobook.predictors import (AdaptivePredictor, FrozenFlowPredictor, KalmanPredictor, LinearPredictor,
                                SlidingLinearPredictor, StreamingLSTM, load_predictor, predict_sequences)
@@ -52,7 +52,8 @@ from aobook.provenance import sha256
 from aobook.results import ResultsFile, jsonable
 from aobook.wfs import slope_noise_covariance
 
-__all__ = ["TELEMETRY", "TelemetryScenario", "TelemetryStudy", "load_telemetry", "reproduce_telemetry"]
+__all__ = ["TELEMETRY", "TELESCOPE_VIBRATIONS", "TelemetryScenario", "TelemetryStudy", "load_telemetry",
+           "reproduce_telemetry"]
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 
@@ -74,6 +75,8 @@ class TelemetryScenario:
     change : {"drift", "step"}
         How the wind goes from one to the other: linearly over the run, or at once at
         the middle of the run. Equal ends give a constant wind either way.
+    vibrations : tuple of aobook.long_runs.Vibration
+        Tip-tilt lines of the telescope (none by default).
     """
 
     name: str
@@ -81,6 +84,7 @@ class TelemetryScenario:
     wind_speed: tuple = (15.0, 15.0)
     wind_direction: tuple = (0.0, 0.0)
     change: str = "drift"
+    vibrations: tuple = ()
 
     def __post_init__(self):
         if self.change not in ("drift", "step"):
@@ -100,8 +104,15 @@ class TelemetryScenario:
         return schedule(self.wind_speed), schedule(self.wind_direction)
 
     def definition(self):
-        """The scenario as it reads back from JSON (what a stored entry is matched on)."""
-        return jsonable(dataclasses.asdict(self))
+        """The scenario as it reads back from JSON (what a stored entry is matched on).
+
+        A scenario without vibrations leaves the key out, as it was defined before they
+        existed, so that its stored entry still matches.
+        """
+        out = jsonable(dataclasses.asdict(self))
+        if not self.vibrations:
+            out.pop("vibrations")
+        return out
 
 
 @dataclass(frozen=True)
@@ -251,14 +262,19 @@ class TelemetryStudy:
                                    **changes)
 
 
+#: The vibrations of the telemetry study: two tip-tilt lines of the kind reported on CANARY
+#: and SPHERE, 10 mas RMS at 15 Hz along x and 5 mas at 45 Hz along y, wandering 0.5 Hz.
+TELESCOPE_VIBRATIONS = (Vibration(15.0, 10.0, 0.0), Vibration(45.0, 5.0, 90.0))
+
 #: The telemetry study: at magnitudes 10 and 6 at the paper's 15 m/s, a wind that drifts
-#: over the minute, and one that steps half-way through it (both within the networks'
-#: training range of 10-15 m/s).
+#: over the minute, one that steps half-way through it (both within the networks'
+#: training range of 10-15 m/s), and a telescope that shakes.
 TELEMETRY = TelemetryStudy(scenarios=(
     TelemetryScenario("15 m/s, magnitude 10"),
     TelemetryScenario("15 m/s, magnitude 6", magnitude=6.0),
     TelemetryScenario("drift, magnitude 10", wind_speed=(10.0, 15.0), wind_direction=(0.0, 30.0)),
-    TelemetryScenario("step, magnitude 10", wind_speed=(10.0, 15.0), wind_direction=(0.0, 45.0), change="step")),
+    TelemetryScenario("step, magnitude 10", wind_speed=(10.0, 15.0), wind_direction=(0.0, 45.0), change="step"),
+    TelemetryScenario("vibrations, magnitude 10", vibrations=TELESCOPE_VIBRATIONS)),
     quick={"scenarios": ("15 m/s, magnitude 10",)})
 
 
@@ -320,7 +336,7 @@ def _network(name, path, latency):
     if not path.is_file():
         raise ValueError(f"the telemetry study needs {path.name} in data/weights/ for {name!r}; "
                          "train it with python -m aobook train (see README.md)")
-    model, metadata = load_predictor(path, expected={"latency_frames": latency})
+    model, _ = load_predictor(path, expected={"latency_frames": latency})
     return StreamingLSTM(model), {"path": f"data/weights/{path.name}", "sha256": sha256(path)}
 
 
@@ -336,7 +352,7 @@ def _entry(study, index, scenario, networks, progress):
     system = OpenLoopAO(config)
     speed, direction = scenario.winds(n_frames)
     runs = {kind: LongRun(config, n, n_frames, speed[None], direction[None], study.r0, study.L0,
-                          seed=seed + 1000 * index)
+                          seed=seed + 1000 * index, vibrations=scenario.vibrations)
             for kind, n, seed in (("tune", study.tune_runs, study.tune_seed), ("test", study.n_runs, study.seed))}
     for run in runs.values():
         if run.clearance_px() < 0:

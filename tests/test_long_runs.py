@@ -87,3 +87,22 @@ def test_the_same_seed_gives_the_same_run():
     wfs = ShackHartmann(CONFIG)
     np.testing.assert_array_equal(a.measure(wfs), b.measure(wfs))
     assert not np.array_equal(a.phase(0, 3), LongRun(CONFIG, 2, 60, 15.0, 0.0, seed=10).phase(0, 3))
+
+
+def test_a_vibration_line_tilts_the_phase_by_its_angle_at_its_frequency():
+    from aobook.long_runs import Vibration
+    from aobook.wfs import IdealWFS
+
+    line = Vibration(15.0, 10.0, direction_deg=30.0, wander_hz=0.3)
+    still, shaking = (LongRun(CONFIG, 1, 600, 15.0, 0.0, seed=7, vibrations=v) for v in ((), (line,)))
+    ideal = IdealWFS(CONFIG)
+    difference = ideal.measure(shaking.phase(0, 600)) - ideal.measure(still.phase(0, 600))   # arcsec
+    n = difference.shape[-1] // 2
+    tilt = np.stack([difference[0, :, :n].mean(axis=1), difference[0, :, n:].mean(axis=1)], axis=-1)
+    expected = shaking.vibration_angles[0] / (np.pi / 180 / 3600)
+    np.testing.assert_allclose(tilt, expected, atol=0.01 * np.abs(expected).max())
+    assert np.sqrt(np.mean(np.sum(expected ** 2, axis=-1))) == pytest.approx(0.010, rel=0.1)   # 10 mas RMS
+    spectrum = np.abs(np.fft.rfft(tilt[:, 0])) ** 2
+    assert np.fft.rfftfreq(600, 1 / CONFIG.frame_rate)[np.argmax(spectrum)] == pytest.approx(15.0, abs=1.0)
+    with pytest.raises(ValueError, match="frequency_hz = 80"):
+        LongRun(CONFIG, 1, 60, 15.0, 0.0, vibrations=(Vibration(80.0, 5.0),))
