@@ -47,7 +47,7 @@ from aobook.long_runs import LongRun, Vibration
 from aobook.loop import OpenLoopAO, delayed
 from aobook.predictors import (AdaptivePredictor, FrozenFlowPredictor, KalmanPredictor, LinearPredictor,
                                SlidingLinearPredictor, StreamingLSTM, load_predictor, predict_sequences)
-from aobook.predictors.linear import _lagged, _normal_equations, _solve, persistence
+from aobook.predictors.linear import lagged_rows, normal_equations, persistence, ridge_solve
 from aobook.provenance import sha256
 from aobook.results import ResultsFile, jsonable
 from aobook.wfs import slope_noise_covariance
@@ -288,7 +288,7 @@ def _fitted_on_first(slopes, n_frames, histories, ridges, latency):
 
     The normal equations are those of the longest history (its targets for every
     candidate, as :meth:`~aobook.predictors.LinearPredictor.select` does); the ridge
-    shrinks towards persistence and no constant is fitted (:func:`~aobook.predictors.linear._solve`).
+    shrinks towards persistence and no constant is fitted (:func:`~aobook.predictors.linear.ridge_solve`).
 
     Returns
     -------
@@ -299,11 +299,11 @@ def _fitted_on_first(slopes, n_frames, histories, ridges, latency):
     n_slopes = slopes.shape[-1]
     out = {}
     for run in slopes:
-        gram, cross, _ = _normal_equations(run[None, :n_frames], n_max, latency)
+        gram, cross, _ = normal_equations(run[None, :n_frames], n_max, latency)
         for n in histories:
             cols = np.r_[np.arange(n * n_slopes), n_max * n_slopes]
             for ridge in ridges:
-                out.setdefault((n, ridge), []).append(_solve(gram[np.ix_(cols, cols)], cross[cols], ridge,
+                out.setdefault((n, ridge), []).append(ridge_solve(gram[np.ix_(cols, cols)], cross[cols], ridge,
                                                              towards=persistence(n, n_slopes), constant=False))
     return out
 
@@ -312,7 +312,7 @@ def _predict_from(slopes, weights, n_history, latency, start):
     """Applied slopes of each run with its own weights on frames ``start`` on; NaN before."""
     out = np.full(slopes.shape, np.nan, np.float32)
     for r, w in enumerate(weights):
-        x, _ = _lagged(np.asarray(slopes[r:r + 1], dtype=np.float64), n_history, latency, start)
+        x, _ = lagged_rows(np.asarray(slopes[r:r + 1], dtype=np.float64), n_history, latency, start)
         out[r, start:] = x @ w
     return out
 

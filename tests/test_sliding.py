@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from aobook.predictors import SlidingLinearPredictor, predict_sequences
-from aobook.predictors.linear import _normal_equations, _solve, persistence
+from aobook.predictors.linear import normal_equations, persistence, ridge_solve
 
 
 def _ar_slopes(n_sequences=2, n_frames=120, n_slopes=6, seed=4):
@@ -26,9 +26,9 @@ def test_each_fit_is_the_ridge_solution_on_the_window_it_holds(latency):
     assert model.n_fits == 10
     first = 100 - 40              # the window's targets: frames 60 to 99
     for b in range(2):
-        gram, cross, n_rows = _normal_equations(slopes[b:b + 1, :100], 3, latency, first_target=first)
+        gram, cross, n_rows = normal_equations(slopes[b:b + 1, :100], 3, latency, first_target=first)
         assert n_rows == 40
-        expected = _solve(gram, cross, 1e-2, towards=persistence(3, 6), constant=False)
+        expected = ridge_solve(gram, cross, 1e-2, towards=persistence(3, 6), constant=False)
         np.testing.assert_allclose(model.get_state()["weights"][b], expected, rtol=1e-8, atol=1e-10)
 
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from aobook.predictors.base import History, StreamingPredictor
 
-__all__ = ["LinearPredictor"]
+__all__ = ["LinearPredictor", "lagged_rows", "normal_equations", "persistence", "ridge_solve"]
 
 #: Sequences per block when accumulating the normal equations (bounded memory).
 _BLOCK = 256
@@ -50,7 +50,7 @@ def _check_slopes(slopes, n_history, latency_frames):
     return slopes
 
 
-def _lagged(block, n_history, latency_frames, first_target):
+def lagged_rows(block, n_history, latency_frames, first_target):
     """Regressors ``[s_t, ..., s_{t-n+1}, 1]`` and targets ``s_{t+k}`` of a block of sequences."""
     n_seq, n_time, n_slopes = block.shape
     targets = np.arange(first_target, n_time)
@@ -60,14 +60,14 @@ def _lagged(block, n_history, latency_frames, first_target):
     return rows.reshape(-1, n_history * n_slopes + 1), block[:, targets].reshape(-1, n_slopes)
 
 
-def _normal_equations(slopes, n_history, latency_frames, first_target=None):
+def normal_equations(slopes, n_history, latency_frames, first_target=None):
     """``X^T X``, ``X^T Y`` and the row count, in float64, accumulated block by block."""
     first_target = n_history - 1 + latency_frames if first_target is None else first_target
     n_slopes = slopes.shape[-1]
     n_feat = n_history * n_slopes + 1
     gram, cross, n_rows = np.zeros((n_feat, n_feat)), np.zeros((n_feat, n_slopes)), 0
     for lo in range(0, slopes.shape[0], _BLOCK):
-        x, y = _lagged(np.asarray(slopes[lo:lo + _BLOCK], dtype=np.float64), n_history, latency_frames,
+        x, y = lagged_rows(np.asarray(slopes[lo:lo + _BLOCK], dtype=np.float64), n_history, latency_frames,
                        first_target)
         gram += x.T @ x
         cross += x.T @ y
@@ -75,7 +75,7 @@ def _normal_equations(slopes, n_history, latency_frames, first_target=None):
     return gram, cross, n_rows
 
 
-def _solve(gram, cross, ridge, towards=None, constant=True):
+def ridge_solve(gram, cross, ridge, towards=None, constant=True):
     """Ridge solution; ``ridge`` is relative to the mean diagonal of the slope block of ``gram``.
 
     ``towards`` (weights of the slope rows, ``(n - 1, n_slopes)``) is what the ridge
@@ -222,12 +222,12 @@ class LinearPredictor(StreamingPredictor):
         if not ridge >= 0.0:
             raise ValueError(f"ridge = {ridge!r} must be >= 0")
         slopes = _check_slopes(slopes, int(n_history), int(latency_frames))
-        gram, cross, n_rows = _normal_equations(slopes, int(n_history), int(latency_frames))
+        gram, cross, n_rows = normal_equations(slopes, int(n_history), int(latency_frames))
         meta = {"n_history": int(n_history), "latency_frames": int(latency_frames),
                 "n_sequences": int(slopes.shape[0]), "n_frames": int(slopes.shape[1]), "n_rows": int(n_rows)}
         if n_modes is None:
             meta["ridge"] = float(ridge)
-            return cls(_solve(gram, cross, ridge), n_history, latency_frames, meta, dtype)
+            return cls(ridge_solve(gram, cross, ridge), n_history, latency_frames, meta, dtype)
         meta["n_modes"] = int(n_modes)
         return cls(_solve_truncated(gram, cross, n_modes), n_history, latency_frames, meta, dtype)
 
@@ -284,8 +284,8 @@ class LinearPredictor(StreamingPredictor):
         order = np.random.default_rng(seed).permutation(n_seq)
         val_idx, train_idx = np.sort(order[:n_val]), np.sort(order[n_val:])
         first = n_max - 1 + int(latency_frames)
-        gram, cross, _ = _normal_equations(slopes[train_idx], n_max, int(latency_frames), first)
-        x_val, y_val = _lagged(np.asarray(slopes[val_idx], dtype=np.float64), n_max, int(latency_frames), first)
+        gram, cross, _ = normal_equations(slopes[train_idx], n_max, int(latency_frames), first)
+        x_val, y_val = lagged_rows(np.asarray(slopes[val_idx], dtype=np.float64), n_max, int(latency_frames), first)
         n_slopes = slopes.shape[-1]
         if n_modes is not None and (not len(n_modes) or any(int(k) < 1 for k in n_modes)):
             raise ValueError(f"n_modes = {n_modes!r} must be one or more integers >= 1")
@@ -294,7 +294,7 @@ class LinearPredictor(StreamingPredictor):
             cols = np.r_[np.arange(n * n_slopes), n_max * n_slopes]     # the first n frames and the constant
             sub_gram, sub_cross = gram[np.ix_(cols, cols)], cross[cols]
             if n_modes is None:
-                candidates = [({"ridge": float(r)}, _solve(sub_gram, sub_cross, r)) for r in ridges]
+                candidates = [({"ridge": float(r)}, ridge_solve(sub_gram, sub_cross, r)) for r in ridges]
             else:
                 basis = _eofs(_centred(sub_gram, sub_cross)[0])
                 candidates = [({"n_modes": int(k)}, _solve_truncated(sub_gram, sub_cross, k, basis))

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from aobook.predictors.base import StreamingPredictor
-from aobook.predictors.linear import _solve, persistence
+from aobook.predictors.linear import persistence, ridge_solve
 
 __all__ = ["SlidingLinearPredictor"]
 
@@ -110,7 +110,7 @@ class SlidingLinearPredictor(StreamingPredictor):
             self._cross -= np.einsum("bri,brj->bij", x, y)
             self._removed = keep_from
         prior = persistence(self.n_history, self.n_slopes)
-        self._weights = np.stack([_solve(g, c, self.ridge, towards=prior, constant=False)
+        self._weights = np.stack([ridge_solve(g, c, self.ridge, towards=prior, constant=False)
                                   for g, c in zip(self._gram, self._cross)])
         self.n_fits += 1
 
