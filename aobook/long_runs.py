@@ -24,7 +24,10 @@ layer then moves along ``R(-beta_t) u = (cos theta_t, sin theta_t)`` at speed ``
 frozen flow at the given wind. A wind whose direction drifts turns the grid with it, by
 ``d theta`` per frame: the pupil's edge moves ``(D / 2) d theta`` against ``v / f`` of
 translation (about 1e-3 of it for 20 deg a minute), which leaves the flow frozen to that
-accuracy.
+accuracy; a turn faster than :data:`MAX_TURN_FRACTION` of the motion per frame is refused.
+A step in the wind's speed is exact; a step in its direction cannot be had this way (nor on
+any periodic screen shorter than the travel, where a track that turns crosses its earlier
+passes).
 
 Telescopes shake: :class:`Vibration` lines add a tip-tilt that oscillates at a frequency
 wandering slowly about its centre (an Ornstein-Uhlenbeck process), as reported on CANARY
@@ -60,6 +63,10 @@ TAP_MARGIN = 8
 
 #: Frames of phase made at once per run.
 CHUNK_FRAMES = 200
+
+#: The largest turn of the wind per frame a run accepts, as the distance the pupil's edge
+#: turns over the layer's own motion in that frame.
+MAX_TURN_FRACTION = 0.05
 
 
 #: Wavelength of the phase (m): the screens are in rad at 500 nm.
@@ -192,6 +199,15 @@ class LongRun:
             raise ValueError(f"wind_speed up to {self.wind_speed.max():.3g} m/s moves the screen more than one "
                              f"subaperture per frame at {config.frame_rate:g} Hz")
         self.travel_px = np.concatenate([np.zeros((self.n_runs, 1)), np.cumsum(step, axis=1)[:, :-1]], axis=1)
+        # a turn of the wind turns the pupil's grid on the screen: frozen flow only while the grid's edge
+        # moves much less than the layer does from one frame to the next
+        turn = np.abs((np.diff(self.wind_direction, axis=1) + 180.0) % 360.0 - 180.0)
+        edge = np.deg2rad(turn) * config.n_pupil / 2
+        if turn.size and np.any(edge > MAX_TURN_FRACTION * np.maximum(step[:, 1:], 1e-9) + 1e-12):
+            raise ValueError(f"wind_direction turns by up to {turn.max():.3g} deg per frame: the pupil's grid would "
+                             f"turn its edge by more than {MAX_TURN_FRACTION:.0%} of the layer's motion per frame; "
+                             "a long run follows turns slower than that (a step in direction is not frozen flow "
+                             "on a periodic screen without the pupil crossing its own track)")
         n_pupil = config.n_pupil
         self.window = int(math.ceil(n_pupil * math.sqrt(2))) + 4          # holds the rotated grid and its taps
         self.footprint_px = n_pupil * math.sqrt(2) + TAP_MARGIN

@@ -267,13 +267,13 @@ class TelemetryStudy:
 TELESCOPE_VIBRATIONS = (Vibration(15.0, 10.0, 0.0), Vibration(45.0, 5.0, 90.0))
 
 #: The telemetry study: at magnitudes 10 and 6 at the paper's 15 m/s, a wind that drifts
-#: over the minute, one that steps half-way through it (both within the networks'
-#: training range of 10-15 m/s), and a telescope that shakes.
+#: in speed and direction over the minute, one whose speed steps half-way through it (both
+#: within the networks' training range of 10-15 m/s), and a telescope that shakes.
 TELEMETRY = TelemetryStudy(scenarios=(
     TelemetryScenario("15 m/s, magnitude 10"),
     TelemetryScenario("15 m/s, magnitude 6", magnitude=6.0),
     TelemetryScenario("drift, magnitude 10", wind_speed=(10.0, 15.0), wind_direction=(0.0, 30.0)),
-    TelemetryScenario("step, magnitude 10", wind_speed=(10.0, 15.0), wind_direction=(0.0, 45.0), change="step"),
+    TelemetryScenario("step, magnitude 10", wind_speed=(10.0, 15.0), change="step"),
     TelemetryScenario("vibrations, magnitude 10", vibrations=TELESCOPE_VIBRATIONS)),
     quick={"scenarios": ("15 m/s, magnitude 10",)})
 

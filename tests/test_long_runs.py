@@ -39,6 +39,8 @@ def test_a_run_too_long_for_any_screen_is_refused_by_name():
         LongRun(CONFIG, 1, 2_000_000, 25.0, 0.0)
     with pytest.raises(ValueError, match="wind_speed has shape"):
         LongRun(CONFIG, 2, 100, np.ones(3), 0.0)
+    with pytest.raises(ValueError, match="wind_direction turns by up to 45 deg per frame"):
+        LongRun(CONFIG, 1, 100, 15.0, np.where(np.arange(100) < 50, 0.0, 45.0)[None])
 
 
 @pytest.mark.parametrize("direction", [0.0, 30.0, 200.0])

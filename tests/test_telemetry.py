@@ -59,7 +59,7 @@ def test_a_study_whose_fits_would_see_the_scored_frames_is_refused_by_name():
 def test_a_drift_and_a_step_follow_their_schedules():
     speed, direction = TelemetryScenario("d", wind_speed=(10.0, 15.0), wind_direction=(0.0, 30.0)).winds(5)
     np.testing.assert_allclose(speed, [10, 11.25, 12.5, 13.75, 15])
-    speed, direction = TelemetryScenario("s", wind_speed=(10.0, 15.0), wind_direction=(0.0, 45.0),
-                                         change="step").winds(4)
-    np.testing.assert_array_equal(direction, [0, 0, 45, 45])
+    speed, direction = TelemetryScenario("s", wind_speed=(10.0, 15.0), change="step").winds(4)
+    np.testing.assert_array_equal(speed, [10, 10, 15, 15])
+    np.testing.assert_array_equal(direction, [0, 0, 0, 0])
     assert TelemetryScenario("c").constant and not TelemetryScenario("s", wind_speed=(10.0, 15.0)).constant
