@@ -15,6 +15,8 @@ each simulated once on demand and never from a test seed:
   schedule (what knowing the atmosphere buys);
 - :meth:`FittingData.wind_blind_set`: the network's random-wind recipe
   (:func:`wind_blind_spec`), with time-reversed copies;
+- :meth:`FittingData.noise_covariance`: the slope noise of the scenario's sensor, from the
+  sensor model (the Kalman filter's measurement model);
 - :func:`wind_bank` simulates one set per wind sector.
 
 :func:`reference_predictors` fits the two reference lines of one wind, for the command
@@ -32,8 +34,8 @@ from typing import Callable
 import numpy as np
 from tqdm import tqdm
 
-from aobook.datasets import TrainingSetSpec, generate_slopes, time_reversed
 from aobook.atmosphere import phase_frames
+from aobook.datasets import TrainingSetSpec, generate_slopes, time_reversed
 from aobook.loop import simulate
 from aobook.predictors import (AdaptivePredictor, FrozenFlowPredictor, KalmanPredictor, LinearPredictor,
                                PredictorBank, wind_sectors)
