@@ -27,7 +27,10 @@ from filelock import FileLock
 
 from aobook.provenance import git_commit, write_json
 
-__all__ = ["ResultsFile", "StoredScores", "jsonable"]
+__all__ = ["DATA", "ResultsFile", "StoredScores", "jsonable"]
+
+#: The repository's ``data/`` folder: shipped weights (``weights/``) and results files (``results/``).
+DATA = Path(__file__).resolve().parents[1] / "data"
 
 
 def jsonable(value):

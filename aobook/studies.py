@@ -38,7 +38,7 @@ from aobook.loop import OpenLoopAO
 from aobook.metrics import standard_error
 from aobook.predictors import IteratedPredictor, StreamingLSTM, load_predictor
 from aobook.provenance import sha256
-from aobook.results import ResultsFile, jsonable
+from aobook.results import DATA, ResultsFile, jsonable
 from aobook.telemetry import TELEMETRY, TelemetryStudy, load_telemetry, reproduce_telemetry
 from aobook.wfs import n_slopes
 
@@ -46,7 +46,6 @@ __all__ = ["CLOSED_LOOP", "DATA", "PAPER_FIGURES", "SCHEMA", "STUDIES", "ClosedL
            "Scenario", "Study", "all_studies", "book_results", "load_results", "network_predictors", "reproduce"]
 
 #: Folder of the shipped weights and results (the repository's ``data/``).
-DATA = Path(__file__).resolve().parents[1] / "data"
 
 #: Version of the layout of a study's results file.
 SCHEMA = 2

@@ -49,13 +49,11 @@ from aobook.predictors import (AdaptivePredictor, FrozenFlowPredictor, KalmanPre
                                SlidingLinearPredictor, StreamingLSTM, load_predictor, predict_sequences)
 from aobook.predictors.linear import lagged_rows, normal_equations, persistence, ridge_solve
 from aobook.provenance import sha256
-from aobook.results import ResultsFile, jsonable
+from aobook.results import DATA, ResultsFile, jsonable
 from aobook.wfs import slope_noise_covariance
 
 __all__ = ["TELEMETRY", "TELESCOPE_VIBRATIONS", "TelemetryScenario", "TelemetryStudy", "load_telemetry",
            "reproduce_telemetry"]
-
-DATA = Path(__file__).resolve().parents[1] / "data"
 
 #: Version of the results layout.
 SCHEMA = 1
@@ -332,16 +330,16 @@ def _stream(predictor, slopes, every=None):
     return pred, np.stack(winds, axis=1)             # (n_runs, n_bins, 2)
 
 
-def _network(name, path, latency):
+def _identity(name, path):
+    """What a stored scenario records of a network's weights, or a clear error when they are missing."""
     if not path.is_file():
         raise ValueError(f"the telemetry study needs {path.name} in data/weights/ for {name!r}; "
                          "train it with python -m aobook train (see README.md)")
-    model, _ = load_predictor(path, expected={"latency_frames": latency})
-    return StreamingLSTM(model), {"path": f"data/weights/{path.name}", "sha256": sha256(path)}
+    return {"path": f"data/weights/{path.name}", "sha256": sha256(path)}
 
 
 def _identities(study):
-    return {name: _network(name, path, study.latency_frames)[1] for name, path in study.weights_paths().items()}
+    return {name: _identity(name, path) for name, path in study.weights_paths().items()}
 
 
 def _entry(study, index, scenario, networks, progress):
@@ -391,10 +389,10 @@ def _entry(study, index, scenario, networks, progress):
         name = f"telemetry LMMSE {seconds:g} s"
         selection[name] = table
         weights = _fitted_on_first(slopes, n_fit, (best["n_history"],), (best["ridge"],), L)
-        applied[name] = _predict_from(slopes, weights[(best["n_history"], best["ridge"])], best["n_history"], L,
-                                      start)
+        chosen = weights[(best["n_history"], best["ridge"])]
+        applied[name] = _predict_from(slopes, chosen, best["n_history"], L, start)
         fits[name] = {"n_history": best["n_history"], "ridge": best["ridge"], "fit_frames": n_fit}
-        flop[name] = 2 * (best["n_history"] * slopes.shape[-1] + 1) * slopes.shape[-1]
+        flop[name] = LinearPredictor(chosen[0], best["n_history"], L).flop_per_frame()
         name = f"Kalman {seconds:g} s"
         kalman = [KalmanPredictor.fit(run[None, :n_fit], noise, latency_frames=L, remove_mean=False, modes=basis)
                   for run in slopes]
@@ -491,9 +489,9 @@ def reproduce_telemetry(study, save=None, progress=True, command="python -m aobo
         raise ValueError(f"scenarios = {list(scenarios or [])!r}: give names of the telemetry study's scenarios: "
                          + ", ".join(repr(n) for n in names))
     store = _store(study, save)
-    loaded = {name: _network(name, path, study.latency_frames) for name, path in study.weights_paths().items()}
-    networks = {name: pair[0] for name, pair in loaded.items()}
-    identities = {name: pair[1] for name, pair in loaded.items()}
+    identities = _identities(study)
+    networks = {name: StreamingLSTM(load_predictor(path, expected={"latency_frames": study.latency_frames})[0])
+                for name, path in study.weights_paths().items()}
     record = store.load()
     for index, scenario in enumerate(study.scenarios):
         if scenarios is not None and scenario.name not in scenarios:

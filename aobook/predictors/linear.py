@@ -85,15 +85,12 @@ def ridge_solve(gram, cross, ridge, towards=None, constant=True):
     """
     n = len(gram)
     penalty = ridge * np.trace(gram[:-1, :-1]) / (n - 1)
-    if towards is None and constant:
-        regularised = gram + penalty * np.diag(np.r_[np.ones(n - 1), 0.0])  # the constant is not shrunk
-        return np.linalg.solve(regularised, cross)
     keep = n if constant else n - 1
     prior = np.zeros((keep, cross.shape[1]))
     if towards is not None:
         prior[:n - 1] = towards
     g = gram[:keep, :keep]
-    diagonal = np.r_[np.full(n - 1, penalty), np.zeros(keep - (n - 1))]
+    diagonal = np.r_[np.full(n - 1, penalty), np.zeros(keep - (n - 1))]     # the constant is not shrunk
     weights = prior + np.linalg.solve(g + np.diag(diagonal), cross[:keep] - g @ prior)
     return weights if constant else np.vstack([weights, np.zeros((1, cross.shape[1]))])
 
