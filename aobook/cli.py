@@ -39,7 +39,9 @@ closed-loop
     ``--gain``), pseudo-open-loop control (POLC) and POLC with the shipped LSTM and the
     linear predictors, each gain tuned on sequences apart from the test, beside the
     open-loop zero-delay and delayed loops of the same phase; ``--dm-gain-error``,
-    ``--misregistration`` and ``--rotation`` give the true DM a model error.
+    ``--misregistration`` and ``--rotation`` give the true DM a model error;
+    ``--telemetry N`` adds the data-driven controller identified on N sequences of the
+    loop's own telemetry.
 evaluate
     Run shipped weights in the predictive loop on unseen test sequences and print the
     mean RMS WFE of the zero-delay, delayed, predictive, wind-known linear and
@@ -280,7 +282,7 @@ def _closed_loop(args):
 
     from aobook.atmosphere import single_layer
     from aobook.baselines import reference_predictors
-    from aobook.closed_loop import ClosedLoopAO, score_controllers, tuned_controllers
+    from aobook.closed_loop import ClosedLoopAO, Identification, score_controllers, tuned_controllers
     from aobook.config import SystemConfig
     from aobook.controllers import check_gain
     from aobook.evaluation import check_protocol
@@ -298,6 +300,12 @@ def _closed_loop(args):
                    names={**_PROTOCOL_FLAGS, "n_sequences": "--tune-sequences"})
     if not args.calibration_poke > 0:
         raise ValueError(f"--calibration-poke = {args.calibration_poke} must be > 0 (rad at 500 nm)")
+    if args.telemetry < 0:
+        raise ValueError(f"--telemetry = {args.telemetry} must be >= 0 (0: no data-driven controller)")
+    if not args.probe_rms > 0:
+        raise ValueError(f"--probe-rms = {args.probe_rms} must be > 0 (command units)")
+    identification = (Identification(n_sequences=args.telemetry, probe_rms=args.probe_rms) if args.telemetry
+                      else None)
     if not -1 < args.dm_gain_error:
         raise ValueError(f"--dm-gain-error = {args.dm_gain_error} must be > -1 (the true DM response is "
                          f"1 + this times the model's)")
@@ -325,7 +333,8 @@ def _closed_loop(args):
           f"sequences of {args.frames} frames (seed {args.seed}), means from frame {args.discard}", flush=True)
     controllers, tuning = tuned_controllers(loop, profile, predictors, args.latency, integrator_gain=args.gain,
                                             n_sequences=args.tune_sequences, n_frames=args.frames,
-                                            seed=args.tune_seed, start_frame=args.discard, progress=True)
+                                            seed=args.tune_seed, start_frame=args.discard, progress=True,
+                                            identification=identification)
     scores = score_controllers(loop, profile, controllers, args.sequences, args.frames, seed=args.seed,
                                start_frame=args.discard, latency_frames=args.latency, progress=True)
     labels = {"zero-delay": "zero-delay (open loop)", "delayed": f"delayed (open loop, {args.latency} frame(s))"}
@@ -383,6 +392,12 @@ def _system_names():
     from aobook.config import SYSTEMS
 
     return list(SYSTEMS)
+
+
+def _default_probe_rms():
+    from aobook.closed_loop import Identification
+
+    return Identification().probe_rms
 
 
 def _build_parser(argv=()):
@@ -528,6 +543,12 @@ def _build_parser(argv=()):
     cl.add_argument("--no-linear", action="store_true", help="skip POLC with the linear predictors")
     cl.add_argument("--fit-sequences", type=int, default=600,
                     help="60-frame open-loop sequences each linear predictor is fitted on (600)")
+    cl.add_argument("--telemetry", type=int, default=0,
+                    help="closed-loop telemetry sequences the data-driven controller is identified on "
+                         "(0: none; 300 as the closed-loop study)")
+    cl.add_argument("--probe-rms", type=float, default=_default_probe_rms(),
+                    help="RMS of the probe in the commands while telemetry is taken, per controlled mode, "
+                         "in command units (%(default)s)")
     cl.add_argument("--sequences", type=int, default=50, help="test sequences (50)")
     cl.add_argument("--tune-sequences", type=int, default=20, help="sequences every gain is tuned on (20)")
     cl.add_argument("--frames", type=int, default=100, help="frames per sequence (100)")

@@ -29,17 +29,20 @@ a controller's gain on sequences apart from the test, as an operator does.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from aobook.controllers import DataDrivenController, Integrator, controlled_modes
 from aobook.evaluation import LoopScores, check_protocol
 from aobook.loop import _chunk, as_system, check_memory, delayed, rad_to_nm, simulate_chunk
 from aobook.wfs import IdealWFS
 
-__all__ = ["INTEGRATOR_GAINS", "POLC_GAINS", "ClosedLoopAO", "ClosedLoopResult", "close_loop", "effective_gain",
-           "integrator_rejection", "run_closed_loop", "score_controllers", "sinusoid_rejection", "tune_gain",
-           "tuned_controllers"]
+__all__ = ["INTEGRATOR_GAINS", "POLC_GAINS", "ClosedLoopAO", "ClosedLoopResult", "Identification", "close_loop",
+           "effective_gain", "identify", "integrator_rejection", "run_closed_loop", "score_controllers",
+           "sinusoid_rejection", "tune_gain", "tuned_controllers"]
 
 
 def integrator_rejection(frequency, gain, latency_frames=1, frame_rate=150.0):
@@ -206,7 +209,7 @@ class ClosedLoopResult:
         self.wfe, self.modes, self.slopes = {}, None, None
 
 
-def close_loop(loop, phase, controller, generator):
+def close_loop(loop, phase, controller, generator, probe=None):
     """Step one controller through phase frames in closed loop, batched over sequences.
 
     Parameters
@@ -218,30 +221,35 @@ def close_loop(loop, phase, controller, generator):
         Reset here for ``n_sequences``.
     generator : torch.Generator
         The WFS noise.
+    probe : numpy.ndarray, shape (n_sequences, n_frames, n_actuators), optional
+        Added to the command the DM holds during each frame, for system identification
+        (:meth:`aobook.controllers.DataDrivenController.fit`); the controller never sees
+        it.
 
     Returns
     -------
     applied : numpy.ndarray, shape (n_sequences, n_frames, n_actuators)
-        The command ``a_t = u_{t-L}`` the DM holds during each frame (zero for t < L).
+        The command ``a_t = u_{t-L}`` (plus the probe) the DM holds during each frame
+        (zero for t < L).
     slopes : numpy.ndarray, shape (n_sequences, n_frames, n_slopes), float32
         The residual slopes ``s_t`` (arcsec) the controller read.
     """
     n_seq, n_frames = phase.shape[:2]
     latency, n_act = controller.latency_frames, loop.true_dm.n_actuators
     controller.reset(n_seq)
-    applied = np.zeros((n_seq, n_frames, n_act))
+    applied = np.zeros((n_seq, n_frames, n_act)) if probe is None else np.array(probe, dtype=float)
     slopes = np.empty((n_seq, n_frames, loop.system.wfs.n_slopes), np.float32)
     for t in range(n_frames):
         slopes[:, t] = loop.system.wfs.measure(phase[:, t] - loop.true_dm.surface(applied[:, t]), generator=generator)
         command = controller.step(slopes[:, t])
         if t + latency < n_frames:
-            applied[:, t + latency] = command
+            applied[:, t + latency] += command
     return applied, slopes
 
 
 def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, latency_frames=1,
                     chunk_sequences=64, progress=True, wind_speed=None, wind_direction=None, modes=None,
-                    keep_slopes=False):
+                    keep_slopes=False, probe_rms=0.0):
     """Simulate closed-loop sequences for several controllers from the same phase.
 
     Parameters
@@ -268,6 +276,11 @@ def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, l
     keep_slopes : bool
         Also keep each controller's residual slopes and applied commands, and the
         open-loop slopes.
+    probe_rms : float
+        RMS per controlled mode (command units) of a white probe added to every
+        controller's commands from frame L on (:func:`close_loop`), drawn from one more
+        seed of each chunk, the same for every controller, and kept under ``"NAME probe"``
+        with the slopes; 0: none.
 
     Returns
     -------
@@ -306,6 +319,9 @@ def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, l
         for name in controllers:
             result.slopes[name] = np.empty((n_sequences, n_frames, n_sl), np.float32)
             result.slopes[f"{name} commands"] = np.empty((n_sequences, n_frames, n_act), np.float32)
+            if probe_rms:
+                result.slopes[f"{name} probe"] = np.empty((n_sequences, n_frames, n_act), np.float32)
+    modes = controlled_modes(loop.control)
     children = np.random.SeedSequence(seed).spawn(-(-n_sequences // chunk_sequences))
     bar = tqdm(total=n_sequences * len(controllers), desc="closed loop", unit="seq", disable=not progress)
     for c, child in enumerate(children):
@@ -321,16 +337,23 @@ def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, l
         if zernike is not None:
             turbulence = phase[..., zernike.mask] @ projection.T
             result.modes["turbulence"][lo:hi] = turbulence
-        noise_seed = int(child.generate_state(3)[2])
+        noise_seed, probe_seed = (int(v) for v in child.generate_state(4)[2:])
+        probe = None
+        if probe_rms:
+            probe = np.zeros((b, n_frames, n_act))
+            probe[:, latency_frames:] = np.random.default_rng(probe_seed).normal(
+                0.0, float(probe_rms), (b, n_frames - latency_frames, modes.shape[1])) @ modes.T
         for name, controller in controllers.items():
             generator = torch.Generator(device=system.wfs.device).manual_seed(noise_seed)
-            applied, slopes = close_loop(loop, phase, controller, generator)
+            applied, slopes = close_loop(loop, phase, controller, generator, probe)
             result.wfe[name][lo:hi] = loop.wfe(terms, applied)
             if zernike is not None:
                 result.modes[name][lo:hi] = turbulence - applied @ dm_modes
             if keep_slopes:
                 result.slopes[name][lo:hi] = slopes
                 result.slopes[f"{name} commands"][lo:hi] = applied
+                if probe is not None:
+                    result.slopes[f"{name} probe"][lo:hi] = probe
             bar.update(b)
     bar.close()
     return result
@@ -409,8 +432,8 @@ POLC_GAINS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 
 def tuned_controllers(loop, profile, predictors=None, latency_frames=1, integrator_gains=INTEGRATOR_GAINS,
                       polc_gains=POLC_GAINS, integrator_gain=None, n_sequences=20, n_frames=100, seed=9001,
-                      start_frame=30, progress=False):
-    """The integrator, POLC and POLC with each predictor, each at its best gain on tuning sequences.
+                      start_frame=30, progress=False, identification=None):
+    """The integrator, POLC, POLC with each predictor and the data-driven controller, each at its best gain.
 
     Parameters
     ----------
@@ -428,17 +451,21 @@ def tuned_controllers(loop, profile, predictors=None, latency_frames=1, integrat
     n_sequences, n_frames, seed, start_frame
         The tuning protocol (its seed is never a test seed).
     progress : bool
+    identification : Identification, optional
+        Also ``"data-driven"``: identified (:func:`identify`) on telemetry of the
+        integrator at its chosen gain, then its own gain scanned over ``polc_gains``.
 
     Returns
     -------
     controllers : dict of str to StreamingController
-        ``"integrator"``, ``"POLC"`` and ``"POLC + NAME"``.
+        ``"integrator"``, ``"POLC"``, ``"POLC + NAME"`` and ``"data-driven"``.
     tuning : dict
-        For each: the chosen ``gain`` and the ``scan`` (:func:`tune_gain`).
+        For each: the chosen ``gain`` and the ``scan`` (:func:`tune_gain`); for the
+        data-driven controller also its identification's ``metadata``.
     """
     import copy
 
-    from aobook.controllers import POLC, Integrator
+    from aobook.controllers import POLC
 
     control, interaction = loop.control, loop.interaction
     makers = {"integrator": lambda g: Integrator(control, g, latency_frames),
@@ -456,4 +483,78 @@ def tuned_controllers(loop, profile, predictors=None, latency_frames=1, integrat
                                    start_frame=start_frame, latency_frames=latency_frames, progress=progress)
         controllers[name] = make(best)
         tuning[name] = {"gain": best, "scan": scan}
+    if identification is not None:
+        identified = identify(loop, profile, latency_frames, tuning["integrator"]["gain"], identification, n_frames,
+                              progress)
+        best, scan = tune_gain(identified.with_gain, loop, profile, polc_gains, n_sequences, n_frames, seed=seed,
+                               start_frame=start_frame, latency_frames=latency_frames, progress=progress)
+        controllers["data-driven"] = identified.with_gain(best)
+        tuning["data-driven"] = {"gain": best, "scan": scan, "identification": dict(identified.metadata)}
     return controllers, tuning
+
+
+@dataclass(frozen=True)
+class Identification:
+    """How :func:`identify` takes telemetry and fits the data-driven controller.
+
+    Parameters
+    ----------
+    n_sequences : int
+        Closed-loop telemetry sequences (each of the tuning protocol's frames; 300 of 100
+        frames are 200 s at 150 Hz).
+    probe_rms : float
+        RMS of the white probe added to the commands per controlled mode, in command
+        units (0.7 is about a tenth of the integrator's command RMS at 15 m/s and
+        r0 = 0.16 m).
+    n_history : int
+        Frames of pseudo-open-loop modes the filter reads.
+    ridge : float
+        Ridge of the fits (:meth:`aobook.controllers.DataDrivenController.fit`).
+    seed : int
+        Seed of the telemetry's phase, noise and probe: apart from the tuning and test seeds.
+    """
+
+    n_sequences: int = 300
+    probe_rms: float = 0.7
+    n_history: int = 6
+    ridge: float = 1e-3
+    seed: int = 9002
+
+
+def identify(loop, profile, latency_frames, integrator_gain, identification=Identification(), n_frames=100,
+             progress=False):
+    """Telemetry of the integrator with a probe in its commands, and the data-driven controller fitted on it.
+
+    Parameters
+    ----------
+    loop : ClosedLoopAO
+        The loop as it is, model error included: the telemetry is the night's own.
+    profile : aobook.atmosphere.LayerProfile
+    latency_frames : int
+    integrator_gain : float
+        The gain of the integrator that runs while the telemetry is taken.
+    identification : Identification
+    n_frames : int
+        Frames of each telemetry sequence.
+    progress : bool
+
+    Returns
+    -------
+    aobook.controllers.DataDrivenController
+        At gain 1; ``metadata`` adds ``telemetry_wfe_nm``, the mean WFE of the probed
+        integrator after frame 30 (what taking the telemetry costs), and the
+        identification's parameters.
+    """
+    integrator = {"integrator": Integrator(loop.control, integrator_gain, latency_frames)}
+    telemetry = run_closed_loop(loop, profile, integrator, identification.n_sequences, n_frames,
+                                seed=identification.seed, latency_frames=latency_frames, progress=progress,
+                                keep_slopes=True, probe_rms=identification.probe_rms)
+    controller = DataDrivenController.fit(loop.control, telemetry.slopes["integrator"],
+                                          telemetry.slopes["integrator commands"],
+                                          telemetry.slopes["integrator probe"], latency_frames,
+                                          n_history=identification.n_history, ridge=identification.ridge)
+    controller.metadata.update({"telemetry_wfe_nm": float(np.mean(telemetry.wfe["integrator"][:, 30:])),
+                                "integrator_gain": float(integrator_gain),
+                                **{f"identification_{key}": value
+                                   for key, value in identification.__dict__.items()}})
+    return controller

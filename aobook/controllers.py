@@ -16,7 +16,16 @@ applied during frame t is therefore ``a_t = u_{t-L}`` (zero before the first one
   later, matches the phase of the frame it corrects. With ``g = 1`` and no predictor,
   POLC is the open-loop delayed loop on pseudo-open-loop slopes.
 
-Both obey one protocol, :class:`StreamingController`, the controller counterpart of
+- :class:`DataDrivenController`, predictive control identified from the closed loop's own
+  telemetry, with no model of the DM: a linear model of the next residual in terms of
+  the past residuals and commands, fitted by least squares on telemetry taken while a
+  small random probe is added to the commands (``probe_rms`` of
+  :func:`aobook.closed_loop.run_closed_loop`); its command nulls the predicted residual.
+  It needs the control matrix M only to read the slopes in the
+  controlled modes, as the integrator does, and never the interaction matrix D
+  (Hinnen et al. 2007; Fowler et al. 2023 on why a DM model limits POLC on sky).
+
+All obey one protocol, :class:`StreamingController`, the controller counterpart of
 :class:`aobook.predictors.StreamingPredictor` (``reset``, ``step``, ``get_state``,
 ``set_state``, ``flop_per_frame``, ``latency_frames``, ``metadata``);
 :func:`controller_classes` finds every implementation, so that a conformance test runs
@@ -31,7 +40,8 @@ import numpy as np
 
 from aobook.predictors.base import StreamingPredictor, checked_batch_size, concrete_subclasses
 
-__all__ = ["POLC", "Integrator", "StreamingController", "check_gain", "controller_classes"]
+__all__ = ["POLC", "DataDrivenController", "Integrator", "StreamingController", "check_gain",
+           "controlled_modes", "controller_classes"]
 
 
 def check_gain(gain, name="gain"):
@@ -253,3 +263,226 @@ class POLC(StreamingController):
         """D a and M x (``4 n_act n_slopes``), the slope sum and the filter, and the predictor's."""
         own = 4 * self.n_actuators * self.n_slopes + self.n_slopes + 3 * self.n_actuators
         return own + (0 if self.predictor is None else int(self.predictor.flop_per_frame()))
+
+
+def controlled_modes(control):
+    """Orthonormal basis (n_actuators, k) of the commands the control matrix M can give.
+
+    ``k`` is the rank of M (its singular values above 1e-8 of the largest): the modes the
+    loop controls; the other actuator patterns are invisible to the WFS.
+    """
+    u, sigma, _ = np.linalg.svd(np.asarray(control, dtype=float), full_matrices=False)
+    return u[:, sigma > 1e-8 * sigma[0]]
+
+
+class DataDrivenController(StreamingController):
+    """Predictive control identified from the closed loop's own telemetry, with no model of the DM.
+
+    In the controlled modes (:func:`controlled_modes`, basis B) the residual of frame t as
+    the loop reads it is ``y_t = B^T M s_t`` and a command is ``c = B^T u``. Two things
+    are identified from telemetry taken with a white probe in the commands
+    (:meth:`fit`):
+
+    1. G, the response of the residual to the command applied (about ``-I`` for a loop
+       whose DM and sensor are as calibrated; it holds the true DM and the sensor's
+       optical gain at its working point): the least-squares coefficient of the probe
+       ``d_t`` in the command, ``y_{t+L} = G d_t + (history)``. The probe is independent
+       of everything before it, so its coefficient is not biased by the noise of the
+       history (the coefficient of the whole command would be: the command is a function
+       of noisy residuals);
+    2. with it, the pseudo-open-loop modes ``p_t = y_t - G a_t`` (``a_t`` the command
+       applied during frame t) and a ridge LMMSE filter ``p_{t+L} = [p_t, ..., p_{t-n+1}] W``
+       fitted on them.
+
+    The command nulls the predicted residual, ``c*_t = -(G^T G + rho)^-1 G^T p_{t+L|t}``,
+    applied as ``c_t = (1 - g) c_{t-1} + g c*_t``. POLC with a predictor does the same
+    with G = -M D from the calibration and a filter fitted on open-loop slopes.
+
+    Parameters
+    ----------
+    control : numpy.ndarray, shape (n_actuators, n_slopes)
+        The control matrix M (it reads the slopes in the controlled modes).
+    response : numpy.ndarray, shape (k, k)
+        G, as a row-vector map: ``y_{t+L} = ... + c_t @ response``.
+    weights : numpy.ndarray, shape (n k, k)
+        W: ``p_{t+L|t} = [p_t, ..., p_{t-n+1}] @ weights``.
+    latency_frames : int
+        L >= 1.
+    gain : float
+        g in (0, 2].
+    command_ridge : float
+        rho, relative to the mean of ``diag(G^T G)``.
+    metadata : dict, optional
+        How the model was identified (:meth:`fit`).
+    """
+
+    def __init__(self, control, response, weights, latency_frames=1, gain=1.0, command_ridge=1e-3, metadata=None):
+        self.control = np.asarray(control, dtype=float)
+        self.basis = controlled_modes(self.control)
+        self.n_actuators, self.n_slopes = self.control.shape
+        k = self.n_modes = self.basis.shape[1]
+        self.response = np.asarray(response, dtype=float)
+        self.weights = np.asarray(weights, dtype=float)
+        if self.response.shape != (k, k) or self.weights.ndim != 2 or self.weights.shape[1] != k \
+                or self.weights.shape[0] % k:
+            raise ValueError(f"response {self.response.shape} and weights {self.weights.shape} must be (k, k) and "
+                             f"(n k, k) for the k = {k} controlled modes of the control matrix")
+        self.n_history = self.weights.shape[0] // k
+        self.gain = check_gain(gain)
+        self.latency_frames = _check_latency(latency_frames)
+        self.command_ridge = float(command_ridge)
+        normal = self.response @ self.response.T
+        rho = self.command_ridge * np.trace(normal) / k
+        self._inverse = -self.response.T @ np.linalg.inv(normal + rho * np.eye(k))    # p_{t+L} -> c*
+        self._read = self.basis.T @ self.control                                      # y_t = s_t @ read.T
+        self.metadata = {"controller": "data-driven", "gain": self.gain, "n_history": self.n_history,
+                         "latency_frames": self.latency_frames, "command_ridge": self.command_ridge,
+                         **dict(metadata or {})}
+        self.reset(1)
+
+    def with_gain(self, gain):
+        """The same identified model at another loop gain."""
+        own = {key: value for key, value in self.metadata.items()
+               if key not in ("controller", "gain", "n_history", "latency_frames", "command_ridge")}
+        return DataDrivenController(self.control, self.response, self.weights, self.latency_frames, gain,
+                                    self.command_ridge, own)
+
+    @staticmethod
+    def lagged(series, n_lags, offset, first_frame, n_targets):
+        """``series[:, t + offset - lag]`` for lag 0..n_lags-1 and t from ``first_frame``, zeros before frame 0.
+
+        Parameters
+        ----------
+        series : numpy.ndarray, shape (n_sequences, n_frames, k)
+        n_lags, offset, first_frame, n_targets : int
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_sequences * n_targets, n_lags * k)
+        """
+        n_seq, _, k = series.shape
+        pad = n_lags
+        padded = np.concatenate([np.zeros((n_seq, pad, k)), series], axis=1)
+        now = np.arange(first_frame, first_frame + n_targets) + pad + offset
+        return np.concatenate([padded[:, now - lag] for lag in range(n_lags)], axis=-1).reshape(-1, n_lags * k)
+
+    @classmethod
+    def fit(cls, control, residual_slopes, applied, probe, latency_frames=1, n_history=4, ridge=1e-3,
+            command_ridge=1e-3, gain=1.0, first_frame=None, block_sequences=64):
+        """Identify G and the pseudo-open-loop filter from closed-loop telemetry; the controller.
+
+        Parameters
+        ----------
+        control : numpy.ndarray, shape (n_actuators, n_slopes)
+        residual_slopes : numpy.ndarray, shape (n_sequences, n_frames, n_slopes)
+            The residual slopes the loop measured (arcsec), taken with a probe in the
+            commands (``probe_rms`` of :func:`aobook.closed_loop.run_closed_loop`).
+        applied : numpy.ndarray, shape (n_sequences, n_frames, n_actuators)
+            The command the DM held during each frame, probe included.
+        probe : numpy.ndarray, shape (n_sequences, n_frames, n_actuators)
+            The probe in it.
+        latency_frames, gain, command_ridge
+            As for the constructor.
+        n_history : int
+            n, the pseudo-open-loop frames the filter reads (and the residual and command
+            frames beside which G is fitted).
+        ridge : float
+            Ridge of both fits on their history columns, relative to each column's mean
+            square; the probe's coefficient, G, is not shrunk.
+        first_frame : int, optional
+            The first frame t of a row; by default ``n_history - 1``, the first whose
+            residuals were all measured (the loop's start from a flat DM has no residual
+            before frame 0 to explain it).
+        block_sequences : int
+            Sequences whose rows are formed at once.
+
+        Returns
+        -------
+        DataDrivenController
+            ``metadata`` gives the rows and ``dm_response``, the mean of ``-diag(G)``
+            (1 for a loop whose DM and sensor are as calibrated).
+        """
+        control = np.asarray(control, dtype=float)
+        basis = controlled_modes(control)
+        k = basis.shape[1]
+        residual_slopes, applied, probe = np.asarray(residual_slopes), np.asarray(applied), np.asarray(probe)
+        if residual_slopes.ndim != 3 or residual_slopes.shape[:2] != applied.shape[:2] or applied.shape != probe.shape:
+            raise ValueError(f"residual_slopes {residual_slopes.shape}, applied {applied.shape} and probe "
+                             f"{probe.shape} must be (n_sequences, n_frames, ...) of the same run")
+        first_frame = n_history - 1 if first_frame is None else int(first_frame)
+        n_targets = residual_slopes.shape[1] - latency_frames - first_frame
+        if n_targets < 1:
+            raise ValueError(f"telemetry of {residual_slopes.shape[1]} frames has no target {latency_frames} "
+                             f"frames ahead of frame first_frame = {first_frame}")
+        read = basis.T @ control
+
+        def modal(lo):
+            block = slice(lo, lo + block_sequences)
+            y = np.asarray(residual_slopes[block], dtype=np.float64) @ read.T
+            return (y, np.asarray(applied[block], dtype=np.float64) @ basis,
+                    np.asarray(probe[block], dtype=np.float64) @ basis)
+
+        def solve(gram, cross, shrunk):
+            penalty = np.zeros(len(gram))
+            penalty[:shrunk] = ridge * np.diag(gram)[:shrunk]
+            return np.linalg.solve(gram + np.diag(penalty), cross)
+
+        n_rows = residual_slopes.shape[0] * n_targets
+        n_feat = (2 * n_history + latency_frames) * k
+        if n_rows < n_feat:
+            raise ValueError(f"{n_rows} telemetry rows for {n_feat} regressors: give more sequences or frames")
+        # 1. G: y_{t+L} on the residuals y_t..y_{t-n+1}, the commands applied during frames
+        #    t+L-1..t-n+1 (which the pseudo-open-loop modes of those frames need), and the
+        #    probe d_t in the command applied at t+L
+        gram, cross = np.zeros((n_feat, n_feat)), np.zeros((n_feat, k))
+        for lo in range(0, residual_slopes.shape[0], block_sequences):
+            y, c, d = modal(lo)
+            rows = np.concatenate([cls.lagged(y, n_history, 0, first_frame, n_targets),
+                                   cls.lagged(c, n_history + latency_frames - 1, latency_frames - 1, first_frame,
+                                              n_targets),
+                                   cls.lagged(d, 1, latency_frames, first_frame, n_targets)], axis=-1)
+            target = cls.lagged(y, 1, latency_frames, first_frame, n_targets)
+            gram += rows.T @ rows
+            cross += rows.T @ target
+        response = solve(gram, cross, n_feat - k)[-k:]
+        # 2. the filter on the pseudo-open-loop modes p_t = y_t - G a_t
+        gram, cross = np.zeros((n_history * k,) * 2), np.zeros((n_history * k, k))
+        for lo in range(0, residual_slopes.shape[0], block_sequences):
+            y, c, _ = modal(lo)
+            pol = y - c @ response
+            rows = cls.lagged(pol, n_history, 0, first_frame, n_targets)
+            target = cls.lagged(pol, 1, latency_frames, first_frame, n_targets)
+            gram += rows.T @ rows
+            cross += rows.T @ target
+        weights = solve(gram, cross, len(gram))
+        metadata = {"n_rows": int(n_rows), "first_frame": first_frame, "ridge": float(ridge),
+                    "dm_response": float(-np.mean(np.diag(response)))}
+        return cls(control, response, weights, latency_frames, gain, command_ridge, metadata)
+
+    def reset(self, batch_size=1):
+        """No residual seen and a flat DM, for every sequence."""
+        b = self._start_batch(batch_size)
+        self._p = np.zeros((self.n_history, b, self.n_modes))          # p_t, ..., p_{t-n+1}
+        self._c = np.zeros((self.latency_frames, b, self.n_modes))     # c_{t-1}, ..., c_{t-L}
+
+    def step(self, slopes):
+        """Rebuild ``p_t``, predict it L frames on, and command what nulls it."""
+        pol = self._frame(slopes) @ self._read.T - self._c[-1] @ self.response     # a_t = c_{t-L}
+        self._p = np.concatenate([pol[None], self._p[:-1]], axis=0)
+        target = np.concatenate(list(self._p), axis=-1) @ self.weights
+        c = (1.0 - self.gain) * self._c[0] + self.gain * (target @ self._inverse)
+        self._c = np.concatenate([c[None], self._c[:-1]], axis=0)
+        return c @ self.basis.T
+
+    def get_state(self):
+        """Copies of the pseudo-open-loop history and the commands in flight."""
+        return {"p": self._p.copy(), "c": self._c.copy()}
+
+    def set_state(self, state):
+        """Restore a state returned by :meth:`get_state`."""
+        self._p, self._c = np.array(state["p"], dtype=float), np.array(state["c"], dtype=float)
+
+    def flop_per_frame(self):
+        """Reading the slopes, ``G a``, the filter, the command and the gain: ``2k(n_s + (n+2)k + n_act) + 4k``."""
+        k = self.n_modes
+        return 2 * k * (self.n_slopes + (self.n_history + 2) * k + self.n_actuators) + 4 * k

@@ -31,6 +31,7 @@ from tqdm import tqdm
 from aobook.atmosphere import eso35_profile, four_layer_profile, single_layer, wind_schedule
 from aobook import baselines as registry
 from aobook.baselines import REFERENCE_BASELINES, FittingData
+from aobook.closed_loop import INTEGRATOR_GAINS, POLC_GAINS, Identification
 from aobook.comparison import PaperValue
 from aobook.config import SYSTEMS, SystemConfig, system_config
 from aobook.evaluation import check_protocol, score_predictors
@@ -698,6 +699,9 @@ class ClosedLoopScenario:
     integrator_gains, polc_gains : tuple of float, optional
         The gains scanned for this scenario, the study's when None (a coarser scan where
         the WFE is flat near its best gain).
+    data_driven : aobook.closed_loop.Identification, optional
+        Also run the data-driven controller identified on the loop's own telemetry
+        (:func:`aobook.closed_loop.identify`), as ``"data-driven"``.
     """
 
     name: str
@@ -712,10 +716,11 @@ class ClosedLoopScenario:
     n_sequences: int | None = None
     integrator_gains: tuple | None = None
     polc_gains: tuple | None = None
+    data_driven: Identification | None = None
 
     def definition(self):
-        """The scenario as its results entry records it (the gain overrides only where set)."""
-        return _definition(self, added=("integrator_gains", "polc_gains"))
+        """The scenario as its results entry records it (the overrides only where set)."""
+        return _definition(self, added=("integrator_gains", "polc_gains", "data_driven"))
 
     def layer_profile(self, r0):
         """The single layer of the test at Fried parameter ``r0`` (m)."""
@@ -727,7 +732,8 @@ class ClosedLoopScenario:
 
     def loops(self):
         """The controllers of this scenario."""
-        return ("integrator", "POLC", *(f"POLC + {name}" for name in self.predictors))
+        return ("integrator", "POLC", *(f"POLC + {name}" for name in self.predictors),
+                *(("data-driven",) if self.data_driven is not None else ()))
 
 
 @dataclass(frozen=True)
@@ -810,8 +816,11 @@ class ClosedLoopStudy:
         """The book's quick mode: the named scenarios, 6 sequences, short tuning."""
         changes = {"n_sequences": 6, "tune_sequences": 4, "n_fit": 30, "n_frames": 60, **self.quick}
         names = changes.pop("scenarios", [self.scenarios[0].name])
-        return dataclasses.replace(self, scenarios=tuple(s for s in self.scenarios if s.name in names), quick={},
-                                   **changes)
+        telemetry = changes.pop("telemetry_sequences", 40)
+        scenarios = tuple(s if s.data_driven is None else dataclasses.replace(
+            s, data_driven=dataclasses.replace(s.data_driven, n_sequences=telemetry))
+            for s in self.scenarios if s.name in names)
+        return dataclasses.replace(self, scenarios=scenarios, quick={}, **changes)
 
 
 def _closed_loop_entry(study, scenario, networks, progress):
@@ -833,7 +842,7 @@ def _closed_loop_entry(study, scenario, networks, progress):
         loop, profile, predictors, scenario.latency_frames,
         integrator_gains=scenario.integrator_gains or study.integrator_gains,
         polc_gains=scenario.polc_gains or study.polc_gains, n_sequences=study.tune_sequences, n_frames=study.n_frames,
-        seed=study.tune_seed, start_frame=study.start_frame, progress=progress)
+        seed=study.tune_seed, start_frame=study.start_frame, progress=progress, identification=scenario.data_driven)
     n_sequences = scenario.n_sequences or study.n_sequences
     scores = score_controllers(loop, profile, controllers, n_sequences, study.n_frames, seed=study.seed,
                                start_frame=study.start_frame, latency_frames=scenario.latency_frames,
@@ -912,17 +921,51 @@ _MODEL_ERRORS = (
 )
 
 
+#: Model errors past the range above, where the linear theory of the loop's modal response
+#: puts the limit of stability: a shift of 0.5 subaperture (stable below a gain near 0.9),
+#: 0.7 and a rotation of 10 deg (an eigenvalue of the response with a negative real part:
+#: no gain is stable).
+_DIVERGENCE = tuple(
+    ClosedLoopScenario(name, predictors=("LSTM",), n_sequences=200, integrator_gains=_COARSE_INTEGRATOR_GAINS,
+                       polc_gains=_COARSE_POLC_GAINS, **error)
+    for name, error in (("shift 0.5", {"misregistration": 0.5}), ("shift 0.7", {"misregistration": 0.7}),
+                        ("rotation 10 deg", {"rotation": 10.0})))
+
+#: The low gains of a faint guide star.
+_FAINT_INTEGRATOR_GAINS = (0.02, 0.05, 0.1, 0.2, 0.3, 0.5)
+_FAINT_POLC_GAINS = (0.1, 0.2, 0.4, 0.7)
+
 #: The operator's gain against the guide star: the integrator and POLC alone at the
 #: faintest magnitude of the book's sweep, at both latencies.
 _GAIN_SCANS = tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}, no predictor", magnitude=m, latency_frames=k,
-                                       predictors=(), n_sequences=100, integrator_gains=_COARSE_INTEGRATOR_GAINS,
-                                       polc_gains=_COARSE_POLC_GAINS)
+                                       predictors=(), n_sequences=100, integrator_gains=_FAINT_INTEGRATOR_GAINS,
+                                       polc_gains=_FAINT_POLC_GAINS)
                     for m in (14.0,) for k in (1, 2))
+
+#: LQG: POLC with the modal Kalman predictor at the test's magnitude. For a DM without
+#: dynamics the LQG controller with the DM's commands in its state is this (the separation
+#: principle: the Kalman filter's estimate of the turbulence, predicted L frames ahead, then
+#: the command that fits it), so it runs as POLC + kalman.
+_LQG = (ClosedLoopScenario("magnitude 10, latency 1, LQG", predictors=("kalman",)),)
+
+
+#: The data-driven controller (:class:`aobook.controllers.DataDrivenController`), each scenario
+#: beside the integrator and POLC of the same test sequences as the scenario of the same
+#: conditions without it (its POLC + predictor loops pair with this one's per sequence).
+_DATA_DRIVEN = (
+    ClosedLoopScenario("magnitude 10, latency 1, data-driven", predictors=(), data_driven=Identification()),
+    ClosedLoopScenario("magnitude 10, latency 2, data-driven", latency_frames=2, predictors=(),
+                       integrator_gains=_COARSE_INTEGRATOR_GAINS, polc_gains=_COARSE_POLC_GAINS,
+                       data_driven=Identification()),
+    *(ClosedLoopScenario(f"magnitude {m:g}, latency 1, data-driven", magnitude=m, predictors=(), n_sequences=200,
+                         integrator_gains=_COARSE_INTEGRATOR_GAINS, polc_gains=_COARSE_POLC_GAINS,
+                         data_driven=Identification()) for m in (6.0, 12.0)),
+    *(dataclasses.replace(s, name=f"{s.name}, data-driven", predictors=(), data_driven=Identification())
+      for s in _MODEL_ERRORS),
+)
 
 
 def _closed_loop_study():
-    from aobook.closed_loop import INTEGRATOR_GAINS, POLC_GAINS
-
     return ClosedLoopStudy(
         "closed-loop", "5", r0=0.16, integrator_gains=INTEGRATOR_GAINS, polc_gains=POLC_GAINS,
         scenarios=(ClosedLoopScenario("magnitude 10, latency 1"),
@@ -930,9 +973,10 @@ def _closed_loop_study():
                                       integrator_gains=_COARSE_INTEGRATOR_GAINS, polc_gains=_COARSE_POLC_GAINS))
         + tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}", magnitude=m, latency_frames=k, n_sequences=200,
                                    integrator_gains=_COARSE_INTEGRATOR_GAINS, polc_gains=_COARSE_POLC_GAINS)
-                for m in (6.0, 12.0) for k in (1, 2)) + _MODEL_ERRORS + _GAIN_SCANS,
-        quick={"scenarios": ("magnitude 10, latency 1",), "integrator_gains": (0.5, 0.9, 1.3),
-               "polc_gains": (0.7, 1.0)})
+                for m in (6.0, 12.0) for k in (1, 2)) + _MODEL_ERRORS + _GAIN_SCANS + _DATA_DRIVEN + _DIVERGENCE
+        + _LQG,
+        quick={"scenarios": ("magnitude 10, latency 1", "magnitude 10, latency 1, data-driven"),
+               "integrator_gains": (0.5, 0.9, 1.3), "polc_gains": (0.7, 1.0)})
 
 
 #: The closed-loop study, beyond the paper (its section 5 names closed loop as its limit).

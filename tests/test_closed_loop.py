@@ -16,7 +16,14 @@ from aobook.closed_loop import (
     tune_gain,
 )
 from aobook.config import SystemConfig
-from aobook.controllers import POLC, Integrator, StreamingController, check_gain, controller_classes
+from aobook.controllers import (
+    POLC,
+    DataDrivenController,
+    Integrator,
+    StreamingController,
+    check_gain,
+    controller_classes,
+)
 from aobook.dm import DeformableMirror
 from aobook.predictors import LinearPredictor
 
@@ -38,6 +45,9 @@ BUILDERS = {
     "aobook.controllers.Integrator": lambda: Integrator(CONTROL, 0.5, latency_frames=2, leak=0.01),
     "aobook.controllers.POLC": lambda: POLC(INTERACTION, CONTROL, 0.7, latency_frames=2,
                                             predictor=_persistence(2)),
+    "aobook.controllers.DataDrivenController": lambda: DataDrivenController(
+        CONTROL, -np.eye(N_ACT) + np.random.default_rng(2).normal(scale=0.1, size=(N_ACT, N_ACT)),
+        np.random.default_rng(3).normal(scale=0.3, size=(3 * N_ACT, N_ACT)), latency_frames=2, gain=0.8),
 }
 
 
@@ -255,7 +265,8 @@ def test_tune_gain_refuses_empty_input(loop):
 @pytest.mark.parametrize("argv, flag", [
     (["--gain", "0"], "--gain"), (["--gain", "2.5"], "--gain"), (["--latency", "0"], "--latency"),
     (["--sequences", "0"], "--sequences"), (["--discard", "100"], "--discard"),
-    (["--tune-sequences", "0"], "--tune-sequences"), (["--calibration-poke", "0"], "--calibration-poke")])
+    (["--tune-sequences", "0"], "--tune-sequences"), (["--calibration-poke", "0"], "--calibration-poke"),
+    (["--telemetry", "-1"], "--telemetry"), (["--probe-rms", "0"], "--probe-rms")])
 def test_closed_loop_cli_refuses_bad_input(argv, flag, capsys):
     from aobook.cli import main
 
@@ -277,6 +288,12 @@ def test_closed_loop_study_quick_run_is_stored_and_reused(tmp_path):
     assert set(entry["loops"]) == {"zero-delay", "delayed", "integrator", "POLC", "POLC + LSTM",
                                    "POLC + wind-known linear", "POLC + wind-blind linear"}
     assert entry["tuning"]["integrator"]["gain"] in study.integrator_gains
+    identified = record["scenarios"]["magnitude 10, latency 1, data-driven"]
+    assert set(identified["loops"]) == {"zero-delay", "delayed", "integrator", "POLC", "data-driven"}
+    assert identified["tuning"]["data-driven"]["identification"]["identification_n_sequences"] == 40
+    # the same test sequences and the same tuned integrator as the scenario without it
+    assert (identified["loops"]["integrator"]["per_sequence_mean_nm"]
+            == entry["loops"]["integrator"]["per_sequence_mean_nm"])
     assert load_results(study, path) is not None
     again = reproduce(study, save=path, progress=False)
     assert again["scenarios"]["magnitude 10, latency 1"]["wall_time_s"] == entry["wall_time_s"]
