@@ -38,6 +38,7 @@ from tqdm import tqdm
 from aobook.controllers import DataDrivenController, Integrator, controlled_modes
 from aobook.evaluation import LoopScores, check_protocol
 from aobook.loop import _chunk, as_system, check_memory, delayed, rad_to_nm, simulate_chunk
+from aobook.long_runs import tilt_phase, vibration_angles
 from aobook.wfs import IdealWFS
 
 __all__ = ["INTEGRATOR_GAINS", "POLC_GAINS", "ClosedLoopAO", "ClosedLoopResult", "Identification", "close_loop",
@@ -249,7 +250,7 @@ def close_loop(loop, phase, controller, generator, probe=None):
 
 def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, latency_frames=1,
                     chunk_sequences=64, progress=True, wind_speed=None, wind_direction=None, modes=None,
-                    keep_slopes=False, probe_rms=0.0):
+                    keep_slopes=False, probe_rms=0.0, vibrations=()):
     """Simulate closed-loop sequences for several controllers from the same phase.
 
     Parameters
@@ -281,6 +282,10 @@ def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, l
         controller's commands from frame L on (:func:`close_loop`), drawn from one more
         seed of each chunk, the same for every controller, and kept under ``"NAME probe"``
         with the slopes; 0: none.
+    vibrations : sequence of aobook.long_runs.Vibration
+        Tip-tilt lines of the telescope added to the turbulence's phase (drawn from one
+        more seed of each chunk); the open-loop loops measure the same phase with the
+        noise draws they have without them.
 
     Returns
     -------
@@ -329,6 +334,12 @@ def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, l
         b = hi - lo
         phase, open_slopes = simulate_chunk(system.wfs, profile, b, n_frames, child, _chunk(wind_speed, lo, hi),
                                             _chunk(wind_direction, lo, hi))
+        if vibrations:
+            angles = vibration_angles(vibrations, b, n_frames, system.config.frame_rate,
+                                      np.random.default_rng(int(child.generate_state(5)[4])))
+            phase = phase + tilt_phase(angles, system.config)
+            open_noise = torch.Generator(device=system.wfs.device).manual_seed(int(child.generate_state(2)[1]))
+            open_slopes = system.wfs.measure(phase, generator=open_noise)
         for key, applied in (("zero-delay", open_slopes), ("delayed", delayed(open_slopes, latency_frames))):
             result.wfe[key][lo:hi] = system.wfe(phase, applied)
         terms = loop.pupil_terms(phase)
@@ -360,12 +371,13 @@ def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, l
 
 
 def score_controllers(loop, profile, controllers, n_sequences=1000, n_frames=100, seed=2026, start_frame=30,
-                      latency_frames=1, progress=False, wind_speed=None, wind_direction=None):
+                      latency_frames=1, progress=False, wind_speed=None, wind_direction=None, vibrations=()):
     """The test protocol for closed-loop controllers: every one on the same unseen sequences.
 
     As :func:`aobook.evaluation.score_predictors`: the open-loop zero-delay and delayed
     loops and every controller from the same phase, means after ``start_frame``, paired
-    standard errors from the per-sequence means.
+    standard errors from the per-sequence means; ``vibrations`` as for
+    :func:`run_closed_loop`.
 
     Returns
     -------
@@ -375,12 +387,12 @@ def score_controllers(loop, profile, controllers, n_sequences=1000, n_frames=100
     check_protocol(n_sequences, n_frames, start_frame, latency_frames)
     run = run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=seed,
                           latency_frames=latency_frames, progress=progress, wind_speed=wind_speed,
-                          wind_direction=wind_direction)
+                          wind_direction=wind_direction, vibrations=vibrations)
     return LoopScores(wfe=run.wfe, start_frame=start_frame, latency_frames=latency_frames)
 
 
 def tune_gain(make, loop, profile, gains, n_sequences=50, n_frames=100, seed=9001, start_frame=30,
-              latency_frames=1, progress=False):
+              latency_frames=1, progress=False, vibrations=()):
     """The gain that gives a controller its lowest mean WFE on tuning sequences.
 
     Parameters
@@ -394,6 +406,8 @@ def tune_gain(make, loop, profile, gains, n_sequences=50, n_frames=100, seed=900
     n_sequences, n_frames, seed, start_frame, latency_frames
         The tuning protocol; ``seed`` must not be the test's.
     progress : bool
+    vibrations : sequence of aobook.long_runs.Vibration
+        As for :func:`run_closed_loop`.
 
     Returns
     -------
@@ -409,7 +423,8 @@ def tune_gain(make, loop, profile, gains, n_sequences=50, n_frames=100, seed=900
     check_protocol(n_sequences, n_frames, start_frame, latency_frames)
     controllers = {f"{g:g}": make(g) for g in gains}
     scores = score_controllers(loop, profile, controllers, n_sequences, n_frames, seed=seed,
-                               start_frame=start_frame, latency_frames=latency_frames, progress=progress)
+                               start_frame=start_frame, latency_frames=latency_frames, progress=progress,
+                               vibrations=vibrations)
     scan = []
     for g in gains:
         mean = scores.mean(f"{g:g}")
@@ -432,7 +447,7 @@ POLC_GAINS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 
 def tuned_controllers(loop, profile, predictors=None, latency_frames=1, integrator_gains=INTEGRATOR_GAINS,
                       polc_gains=POLC_GAINS, integrator_gain=None, n_sequences=20, n_frames=100, seed=9001,
-                      start_frame=30, progress=False, identification=None):
+                      start_frame=30, progress=False, identification=None, vibrations=()):
     """The integrator, POLC, POLC with each predictor and the data-driven controller, each at its best gain.
 
     Parameters
@@ -454,6 +469,8 @@ def tuned_controllers(loop, profile, predictors=None, latency_frames=1, integrat
     identification : Identification, optional
         Also ``"data-driven"``: identified (:func:`identify`) on telemetry of the
         integrator at its chosen gain, then its own gain scanned over ``polc_gains``.
+    vibrations : sequence of aobook.long_runs.Vibration
+        In the tuning sequences and the telemetry (:func:`run_closed_loop`).
 
     Returns
     -------
@@ -480,14 +497,16 @@ def tuned_controllers(loop, profile, predictors=None, latency_frames=1, integrat
         else:
             gains = integrator_gains if name == "integrator" else polc_gains
             best, scan = tune_gain(make, loop, profile, gains, n_sequences, n_frames, seed=seed,
-                                   start_frame=start_frame, latency_frames=latency_frames, progress=progress)
+                                   start_frame=start_frame, latency_frames=latency_frames, progress=progress,
+                                   vibrations=vibrations)
         controllers[name] = make(best)
         tuning[name] = {"gain": best, "scan": scan}
     if identification is not None:
         identified = identify(loop, profile, latency_frames, tuning["integrator"]["gain"], identification, n_frames,
-                              progress)
+                              progress, vibrations)
         best, scan = tune_gain(identified.with_gain, loop, profile, polc_gains, n_sequences, n_frames, seed=seed,
-                               start_frame=start_frame, latency_frames=latency_frames, progress=progress)
+                               start_frame=start_frame, latency_frames=latency_frames, progress=progress,
+                               vibrations=vibrations)
         controllers["data-driven"] = identified.with_gain(best)
         tuning["data-driven"] = {"gain": best, "scan": scan, "identification": dict(identified.metadata)}
     return controllers, tuning
@@ -522,7 +541,7 @@ class Identification:
 
 
 def identify(loop, profile, latency_frames, integrator_gain, identification=Identification(), n_frames=100,
-             progress=False):
+             progress=False, vibrations=()):
     """Telemetry of the integrator with a probe in its commands, and the data-driven controller fitted on it.
 
     Parameters
@@ -537,6 +556,8 @@ def identify(loop, profile, latency_frames, integrator_gain, identification=Iden
     n_frames : int
         Frames of each telemetry sequence.
     progress : bool
+    vibrations : sequence of aobook.long_runs.Vibration
+        The telescope's vibrations, in the telemetry as on the night.
 
     Returns
     -------
@@ -548,7 +569,7 @@ def identify(loop, profile, latency_frames, integrator_gain, identification=Iden
     integrator = {"integrator": Integrator(loop.control, integrator_gain, latency_frames)}
     telemetry = run_closed_loop(loop, profile, integrator, identification.n_sequences, n_frames,
                                 seed=identification.seed, latency_frames=latency_frames, progress=progress,
-                                keep_slopes=True, probe_rms=identification.probe_rms)
+                                keep_slopes=True, probe_rms=identification.probe_rms, vibrations=vibrations)
     controller = DataDrivenController.fit(loop.control, telemetry.slopes["integrator"],
                                           telemetry.slopes["integrator commands"],
                                           telemetry.slopes["integrator probe"], latency_frames,

@@ -53,7 +53,7 @@ from tqdm import tqdm
 from aobook.atmosphere import PeriodicScreens
 from aobook.config import ARCSEC, check_positive
 
-__all__ = ["LongRun", "Vibration", "lattice_direction"]
+__all__ = ["LongRun", "Vibration", "lattice_direction", "tilt_phase", "vibration_angles"]
 
 #: Screen sides tried, smallest first (pixels): 2048 is 77 m at the book's pupil sampling.
 SCREEN_SIDES = (2048, 4096, 8192)
@@ -117,6 +117,44 @@ class Vibration:
         angle = math.sqrt(2) * self.rms_mas * 1e-3 * ARCSEC * np.sin(phase)
         axis = np.array([math.cos(math.radians(self.direction_deg)), math.sin(math.radians(self.direction_deg))])
         return angle[..., None] * axis
+
+
+def vibration_angles(vibrations, n_runs, n_frames, frame_rate, rng):
+    """Tip-tilt on sky of every frame from vibration lines (rad, (n_runs, n_frames, 2)); zero without any.
+
+    Parameters
+    ----------
+    vibrations : sequence of Vibration
+    n_runs, n_frames : int
+    frame_rate : float
+        Hz.
+    rng : numpy.random.Generator
+        Draws every line's phase and frequency wander, line after line.
+    """
+    return sum((line.angles(n_runs, n_frames, frame_rate, rng) for line in vibrations),
+               np.zeros((n_runs, n_frames, 2)))
+
+
+def tilt_phase(angles, config):
+    """The phase of tip-tilt angles on sky over the pupil grid.
+
+    A tilt theta is the optical path ``theta . x`` across the pupil.
+
+    Parameters
+    ----------
+    angles : numpy.ndarray, shape (..., 2)
+        Angle on sky along x and y (rad).
+    config : aobook.config.SystemConfig
+        The pupil grid (axis -2 is y, axis -1 is x).
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., n_pupil, n_pupil), float32
+        Phase in rad at 500 nm.
+    """
+    metres = (np.arange(config.n_pupil) - (config.n_pupil - 1) / 2) * config.pixel_scale
+    tilt = np.asarray(angles, dtype=float) * (2 * np.pi / PHASE_WAVELENGTH)
+    return (tilt[..., 0, None, None] * metres[None, :] + tilt[..., 1, None, None] * metres[:, None]).astype(np.float32)
 
 
 def lattice_direction(n_screen, footprint_px, length_px):
@@ -232,8 +270,8 @@ class LongRun:
         self.vibrations = tuple(vibrations)
         vibration_rng = np.random.default_rng(int(rng.integers(2**62)))
         #: Tip-tilt of the vibrations on sky, (n_runs, n_frames, 2) in rad; zero without them.
-        self.vibration_angles = sum((line.angles(self.n_runs, self.n_frames, config.frame_rate, vibration_rng)
-                                     for line in self.vibrations), np.zeros((self.n_runs, self.n_frames, 2)))
+        self.vibration_angles = vibration_angles(self.vibrations, self.n_runs, self.n_frames, config.frame_rate,
+                                                 vibration_rng)
 
     def _per_frame(self, value, name):
         value = np.asarray(value, dtype=float)
@@ -300,11 +338,8 @@ class LongRun:
             coords = np.stack([sin * gx + cos * gy + half, cos * gx - sin * gy + half])
             out[k] = scipy.ndimage.map_coordinates(window, coords, order=3, mode="nearest")
         out = out.reshape(self.n_runs, stop - start, n_pupil, n_pupil)
-        if self.vibrations:               # a tilt theta is the path theta . x, in rad of phase at 500 nm
-            metres = grid * self.config.pixel_scale
-            tilt = self.vibration_angles[:, start:stop] * (2 * np.pi / PHASE_WAVELENGTH)
-            out += (tilt[..., 0, None, None] * metres[None, None, None, :]
-                    + tilt[..., 1, None, None] * metres[None, None, :, None]).astype(np.float32)
+        if self.vibrations:
+            out += tilt_phase(self.vibration_angles[:, start:stop], self.config)
         return out
 
     def _chunks(self):

@@ -40,7 +40,7 @@ from aobook.metrics import standard_error
 from aobook.predictors import IteratedPredictor, StreamingLSTM, load_predictor
 from aobook.provenance import sha256
 from aobook.results import DATA, ResultsFile, jsonable
-from aobook.telemetry import TELEMETRY, TelemetryStudy, load_telemetry, reproduce_telemetry
+from aobook.telemetry import TELEMETRY, TELESCOPE_VIBRATIONS, TelemetryStudy, load_telemetry, reproduce_telemetry
 from aobook.wfs import n_slopes
 
 __all__ = ["CLOSED_LOOP", "DATA", "PAPER_FIGURES", "SCHEMA", "STUDIES", "ClosedLoopScenario", "ClosedLoopStudy",
@@ -702,6 +702,9 @@ class ClosedLoopScenario:
     data_driven : aobook.closed_loop.Identification, optional
         Also run the data-driven controller identified on the loop's own telemetry
         (:func:`aobook.closed_loop.identify`), as ``"data-driven"``.
+    vibrations : tuple of aobook.long_runs.Vibration
+        Tip-tilt lines of the telescope in every sequence: tuning, telemetry and test
+        (the predictors are fitted on open-loop slopes without them).
     """
 
     name: str
@@ -717,10 +720,11 @@ class ClosedLoopScenario:
     integrator_gains: tuple | None = None
     polc_gains: tuple | None = None
     data_driven: Identification | None = None
+    vibrations: tuple = ()
 
     def definition(self):
         """The scenario as its results entry records it (the overrides only where set)."""
-        return _definition(self, added=("integrator_gains", "polc_gains", "data_driven"))
+        return _definition(self, added=("integrator_gains", "polc_gains", "data_driven", "vibrations"))
 
     def layer_profile(self, r0):
         """The single layer of the test at Fried parameter ``r0`` (m)."""
@@ -842,11 +846,12 @@ def _closed_loop_entry(study, scenario, networks, progress):
         loop, profile, predictors, scenario.latency_frames,
         integrator_gains=scenario.integrator_gains or study.integrator_gains,
         polc_gains=scenario.polc_gains or study.polc_gains, n_sequences=study.tune_sequences, n_frames=study.n_frames,
-        seed=study.tune_seed, start_frame=study.start_frame, progress=progress, identification=scenario.data_driven)
+        seed=study.tune_seed, start_frame=study.start_frame, progress=progress, identification=scenario.data_driven,
+        vibrations=scenario.vibrations)
     n_sequences = scenario.n_sequences or study.n_sequences
     scores = score_controllers(loop, profile, controllers, n_sequences, study.n_frames, seed=study.seed,
                                start_frame=study.start_frame, latency_frames=scenario.latency_frames,
-                               progress=progress)
+                               progress=progress, vibrations=scenario.vibrations)
     identities = {name: registry.BASELINES[name].identity() for name in baselines}
     if "LSTM" in scenario.predictors:
         identities["LSTM"] = networks[_CLOSED_LOOP_NETWORKS[scenario.latency_frames]].metadata["weights"]
@@ -948,6 +953,13 @@ _GAIN_SCANS = tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}, no predic
 #: the command that fits it), so it runs as POLC + kalman.
 _LQG = (ClosedLoopScenario("magnitude 10, latency 1, LQG", predictors=("kalman",)),)
 
+#: The telescope's vibration lines (:data:`aobook.telemetry.TELESCOPE_VIBRATIONS`, 15 and
+#: 45 Hz) in the closed loop: the integrator, POLC with the predictors fitted without them,
+#: and the data-driven controller identified with them in its telemetry.
+_VIBRATIONS = (ClosedLoopScenario("vibrations, magnitude 10, latency 1", n_sequences=200,
+                                  integrator_gains=_COARSE_INTEGRATOR_GAINS, polc_gains=_COARSE_POLC_GAINS,
+                                  data_driven=Identification(), vibrations=TELESCOPE_VIBRATIONS),)
+
 
 #: The data-driven controller (:class:`aobook.controllers.DataDrivenController`), each scenario
 #: beside the integrator and POLC of the same test sequences as the scenario of the same
@@ -974,7 +986,7 @@ def _closed_loop_study():
         + tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}", magnitude=m, latency_frames=k, n_sequences=200,
                                    integrator_gains=_COARSE_INTEGRATOR_GAINS, polc_gains=_COARSE_POLC_GAINS)
                 for m in (6.0, 12.0) for k in (1, 2)) + _MODEL_ERRORS + _GAIN_SCANS + _DATA_DRIVEN + _DIVERGENCE
-        + _LQG,
+        + _LQG + _VIBRATIONS,
         quick={"scenarios": ("magnitude 10, latency 1", "magnitude 10, latency 1, data-driven"),
                "integrator_gains": (0.5, 0.9, 1.3), "polc_gains": (0.7, 1.0)})
 

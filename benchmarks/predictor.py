@@ -17,6 +17,11 @@ learns on the sequence (its solve amortised), a 24-filter
 the :class:`aobook.predictors.FrozenFlowPredictor` and the
 :class:`aobook.predictors.SlidingLinearPredictor` of the telemetry study; against the 6.67 ms frame period at 150 Hz.
 
+Controllers: microseconds per frame at batch 1 of the closed-loop controllers of
+:mod:`aobook.controllers` on the default system's matrices, against the integrator
+measured in the same run: POLC, POLC with the fused LSTM, and the data-driven controller
+(a random identified model of the study's size, 6 frames of pseudo-open-loop modes).
+
 Training: samples per second (best and median of chunks of batches) of forward,
 backward and Adam step on random data of the paper's shape (29 frames of 72 slopes), at
 batch 128 and 512, with the loss on the last output and on every step; the FLOP/s this
@@ -39,6 +44,8 @@ import numpy as np
 import torch
 
 from aobook.config import SystemConfig
+from aobook.controllers import POLC, DataDrivenController, Integrator, controlled_modes
+from aobook.loop import OpenLoopAO
 from aobook.predictors import (
     AdaptivePredictor,
     FrozenFlowPredictor,
@@ -134,6 +141,21 @@ def streaming(model, n_frames):
     return results, flop
 
 
+def controllers(model, n_frames):
+    """Per-frame latency of each closed-loop controller at batch 1, in microseconds, and its FLOP."""
+    rng = np.random.default_rng(1)
+    system = OpenLoopAO(SystemConfig())
+    k = controlled_modes(system.control).shape[1]
+    identified = DataDrivenController(system.control, -np.eye(k) + 0.01 * rng.standard_normal((k, k)),
+                                      0.01 * rng.standard_normal((6 * k, k)), gain=0.8)
+    each = {"Integrator": Integrator(system.control, 0.5),
+            "POLC": POLC(system.interaction, system.control, 0.8),
+            "POLC + StreamingLSTM": POLC(system.interaction, system.control, 0.8, predictor=StreamingLSTM(model)),
+            f"DataDrivenController, {k} modes, 6 frames": identified}
+    return ({label: step_time_us(c, n_frames, n_repeats=max(1, n_frames // 250), n_warmup=200)
+             for label, c in each.items()}, {label: c.flop_per_frame() for label, c in each.items()})
+
+
 def training_throughput(hidden, n_time, batch_size, loss_on, n_batches, chunk=10, seed=0):
     """Training samples per second (forward, backward, Adam) on random data.
 
@@ -209,6 +231,13 @@ def main(argv=None):
               f"{module / us:>11.1f}x")
     print(f"fastest fused step: {fused:.1f} us per frame = {FRAME_PERIOD_US / fused:,.0f} x faster than the frame "
           f"period; nn.LSTM per call {module:.1f} us = {module / fused:.1f} x the fused step")
+
+    print("\nClosed-loop controllers, batch 1, CPU, the default system's matrices")
+    times, flop = controllers(model, args.frames)
+    peer = times["Integrator"]
+    print(f"{'controller':<46}{'FLOP/frame':>11}{'us/frame':>10}{'of frame':>10}{'vs integrator':>15}")
+    for label, us in times.items():
+        print(f"{label:<46}{flop[label]:>11,}{us:>10.1f}{us / FRAME_PERIOD_US:>10.2%}{us / peer:>14.1f}x")
 
     if args.skip_training:
         return

@@ -297,3 +297,39 @@ def test_closed_loop_study_quick_run_is_stored_and_reused(tmp_path):
     assert load_results(study, path) is not None
     again = reproduce(study, save=path, progress=False)
     assert again["scenarios"]["magnitude 10, latency 1"]["wall_time_s"] == entry["wall_time_s"]
+
+
+def test_vibration_lines_in_the_closed_loop_cost_what_theory_says(loop):
+    """Tip-tilt lines added to the same phase: the open-loop zero-delay loop corrects them, the delayed
+    loop pays 2 sin(pi f / f_s) of each (eq-tm-line), the integrator |E(f)| of each (eq-cl-rejection).
+
+    The lines' WFE is the quadrature excess over the same run without them (20 %; the integrator's
+    rejection at its gain times the sensor's optical gain near null, 1.0-1.2, 30 %).
+    """
+    import math
+
+    from aobook.config import ARCSEC
+    from aobook.long_runs import Vibration, tilt_phase
+
+    lines = (Vibration(15.0, 10.0, 0.0, wander_hz=0.0), Vibration(45.0, 5.0, 90.0, wander_hz=0.0))
+    profile = single_layer(wind_speed=15.0)
+    gain, rate = 0.5, loop.config.frame_rate
+    runs = {kind: run_closed_loop(loop, profile, {"integrator": Integrator(loop.control, gain, 1)}, 16, 100,
+                                  seed=3, progress=False, vibrations=kind) for kind in ((), lines)}
+
+    def excess(name):
+        with_lines, without = (float(np.mean(runs[k].wfe[name][:, 30:] ** 2)) for k in (lines, ()))
+        return math.sqrt(max(with_lines - without, 0.0))
+
+    def line_nm(line):                                    # the WFE of the line's RMS tilt, uncorrected
+        axis = np.array([math.cos(math.radians(line.direction_deg)), math.sin(math.radians(line.direction_deg))])
+        plane = tilt_phase(axis * line.rms_mas * 1e-3 * ARCSEC, loop.config)
+        return float(loop.system.wfe(plane[None, None], np.zeros((1, 1, loop.system.wfs.n_slopes)))[0, 0])
+
+    nm = [line_nm(v) for v in lines]
+    delayed = math.sqrt(sum((2 * math.sin(math.pi * v.frequency_hz / rate) * w) ** 2 for v, w in zip(lines, nm)))
+    assert excess("zero-delay") < 0.25 * delayed
+    assert excess("delayed") == pytest.approx(delayed, rel=0.2)
+    rejected = [math.sqrt(sum(integrator_rejection(v.frequency_hz, gain * og, 1, rate) * w ** 2
+                              for v, w in zip(lines, nm))) for og in (1.0, 1.2)]
+    assert min(rejected) / 1.3 < excess("integrator") < max(rejected) * 1.3
