@@ -345,6 +345,12 @@ def _closed_loop(args):
         if name != "integrator":
             diff, sem = scores.paired(name, "integrator")
             print(f"{name} - integrator, per sequence: {diff:+.2f} ± {sem:.2f} nm")
+    if "data-driven" in tuning:
+        identified = tuning["data-driven"]["identification"]
+        print(f"data-driven: identified on {identified['identification_n_sequences']} probed sequences (probe "
+              f"{identified['identification_probe_rms']:g} per mode; the probed integrator "
+              f"{identified['telemetry_wfe_nm']:.1f} nm); DM response as the sensor sees it "
+              f"{identified['dm_response']:.3f} of the calibrated one")
     if args.save:
         write_json(args.save, {**scores.summary(), "tuning": tuning, "model_error": loop.model_error,
                                "config": config.to_dict(), "wall_time_s": round(time.perf_counter() - t0, 1),

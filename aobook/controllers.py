@@ -17,13 +17,13 @@ applied during frame t is therefore ``a_t = u_{t-L}`` (zero before the first one
   POLC is the open-loop delayed loop on pseudo-open-loop slopes.
 
 - :class:`DataDrivenController`, predictive control identified from the closed loop's own
-  telemetry, with no model of the DM: a linear model of the next residual in terms of
-  the past residuals and commands, fitted by least squares on telemetry taken while a
-  small random probe is added to the commands (``probe_rms`` of
-  :func:`aobook.closed_loop.run_closed_loop`); its command nulls the predicted residual.
-  It needs the control matrix M only to read the slopes in the
-  controlled modes, as the integrator does, and never the interaction matrix D
-  (Hinnen et al. 2007; Fowler et al. 2023 on why a DM model limits POLC on sky).
+  telemetry, with no model of the DM: the DM's response as the sensor sees it, from the
+  residual's regression on a small random probe added to the commands while the
+  telemetry is taken (``probe_rms`` of :func:`aobook.closed_loop.run_closed_loop`), and a
+  ridge LMMSE filter on the pseudo-open-loop modes rebuilt with that response; its
+  command nulls the predicted residual. It needs the control matrix M only to read the
+  slopes in the controlled modes, as the integrator does, and never the interaction
+  matrix D (Hinnen et al. 2007; Fowler et al. 2023 on why a DM model limits POLC on sky).
 
 All obey one protocol, :class:`StreamingController`, the controller counterpart of
 :class:`aobook.predictors.StreamingPredictor` (``reset``, ``step``, ``get_state``,

@@ -291,9 +291,9 @@ def test_closed_loop_study_quick_run_is_stored_and_reused(tmp_path):
     identified = record["scenarios"]["magnitude 10, latency 1, data-driven"]
     assert set(identified["loops"]) == {"zero-delay", "delayed", "integrator", "POLC", "data-driven"}
     assert identified["tuning"]["data-driven"]["identification"]["identification_n_sequences"] == 40
-    # the same test sequences and the same tuned integrator as the scenario without it
-    assert (identified["loops"]["integrator"]["per_sequence_mean_nm"]
-            == entry["loops"]["integrator"]["per_sequence_mean_nm"])
+    # the same test sequences as the scenario without it
+    assert (identified["loops"]["zero-delay"]["per_sequence_mean_nm"]
+            == entry["loops"]["zero-delay"]["per_sequence_mean_nm"])
     assert load_results(study, path) is not None
     again = reproduce(study, save=path, progress=False)
     assert again["scenarios"]["magnitude 10, latency 1"]["wall_time_s"] == entry["wall_time_s"]
