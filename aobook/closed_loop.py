@@ -503,7 +503,7 @@ def tuned_controllers(loop, profile, predictors=None, latency_frames=1, integrat
         tuning[name] = {"gain": best, "scan": scan}
     if identification is not None:
         identified = identify(loop, profile, latency_frames, tuning["integrator"]["gain"], identification, n_frames,
-                              progress, vibrations)
+                              progress, vibrations, start_frame)
         best, scan = tune_gain(identified.with_gain, loop, profile, polc_gains, n_sequences, n_frames, seed=seed,
                                start_frame=start_frame, latency_frames=latency_frames, progress=progress,
                                vibrations=vibrations)
@@ -541,7 +541,7 @@ class Identification:
 
 
 def identify(loop, profile, latency_frames, integrator_gain, identification=Identification(), n_frames=100,
-             progress=False, vibrations=()):
+             progress=False, vibrations=(), start_frame=30):
     """Telemetry of the integrator with a probe in its commands, and the data-driven controller fitted on it.
 
     Parameters
@@ -558,14 +558,18 @@ def identify(loop, profile, latency_frames, integrator_gain, identification=Iden
     progress : bool
     vibrations : sequence of aobook.long_runs.Vibration
         The telescope's vibrations, in the telemetry as on the night.
+    start_frame : int
+        The first frame of ``telemetry_wfe_nm``.
 
     Returns
     -------
     aobook.controllers.DataDrivenController
         At gain 1; ``metadata`` adds ``telemetry_wfe_nm``, the mean WFE of the probed
-        integrator after frame 30 (what taking the telemetry costs), and the
+        integrator from ``start_frame`` on (what taking the telemetry costs), and the
         identification's parameters.
     """
+    check_protocol(identification.n_sequences, n_frames, start_frame, latency_frames,
+                   names={"n_sequences": "identification.n_sequences"})
     integrator = {"integrator": Integrator(loop.control, integrator_gain, latency_frames)}
     telemetry = run_closed_loop(loop, profile, integrator, identification.n_sequences, n_frames,
                                 seed=identification.seed, latency_frames=latency_frames, progress=progress,
@@ -574,7 +578,7 @@ def identify(loop, profile, latency_frames, integrator_gain, identification=Iden
                                           telemetry.slopes["integrator commands"],
                                           telemetry.slopes["integrator probe"], latency_frames,
                                           n_history=identification.n_history, ridge=identification.ridge)
-    controller.metadata.update({"telemetry_wfe_nm": float(np.mean(telemetry.wfe["integrator"][:, 30:])),
+    controller.metadata.update({"telemetry_wfe_nm": float(np.mean(telemetry.wfe["integrator"][:, start_frame:])),
                                 "integrator_gain": float(integrator_gain),
                                 **{f"identification_{key}": value
                                    for key, value in identification.__dict__.items()}})

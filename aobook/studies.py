@@ -940,12 +940,20 @@ _DIVERGENCE = tuple(
 _FAINT_INTEGRATOR_GAINS = (0.02, 0.05, 0.1, 0.2, 0.3, 0.5)
 _FAINT_POLC_GAINS = (0.1, 0.2, 0.4, 0.7)
 
+#: The gains of the rest of the magnitude sweep, bright to faint.
+_SWEEP_INTEGRATOR_GAINS = tuple(sorted(set(_FAINT_INTEGRATOR_GAINS) | set(_COARSE_INTEGRATOR_GAINS)))
+_SWEEP_POLC_GAINS = tuple(sorted(set(_FAINT_POLC_GAINS) | set(_COARSE_POLC_GAINS)))
+
 #: The operator's gain against the guide star: the integrator and POLC alone at the
-#: faintest magnitude of the book's sweep, at both latencies.
+#: magnitudes of the book's sweep (5 to 14) that the scenarios with predictors leave out,
+#: at both latencies.
 _GAIN_SCANS = tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}, no predictor", magnitude=m, latency_frames=k,
                                        predictors=(), n_sequences=100, integrator_gains=_FAINT_INTEGRATOR_GAINS,
                                        polc_gains=_FAINT_POLC_GAINS)
-                    for m in (14.0,) for k in (1, 2))
+                    for m in (14.0,) for k in (1, 2)) + tuple(
+    ClosedLoopScenario(f"magnitude {m:g}, latency {k}, no predictor", magnitude=m, latency_frames=k, predictors=(),
+                       n_sequences=100, integrator_gains=_SWEEP_INTEGRATOR_GAINS, polc_gains=_SWEEP_POLC_GAINS)
+    for m in (5.0, 7.0, 8.0, 9.0, 11.0, 13.0) for k in (1, 2))
 
 #: LQG: POLC with the modal Kalman predictor at the test's magnitude. For a DM without
 #: dynamics the LQG controller with the DM's commands in its state is this (the separation
