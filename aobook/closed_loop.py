@@ -29,6 +29,7 @@ a controller's gain on sequences apart from the test, as an operator does.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -326,7 +327,7 @@ def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, l
             result.slopes[f"{name} commands"] = np.empty((n_sequences, n_frames, n_act), np.float32)
             if probe_rms:
                 result.slopes[f"{name} probe"] = np.empty((n_sequences, n_frames, n_act), np.float32)
-    modes = controlled_modes(loop.control)
+    modes = controlled_modes(loop.control) if probe_rms else None
     children = np.random.SeedSequence(seed).spawn(-(-n_sequences // chunk_sequences))
     bar = tqdm(total=n_sequences * len(controllers), desc="closed loop", unit="seq", disable=not progress)
     for c, child in enumerate(children):
@@ -578,8 +579,8 @@ def identify(loop, profile, latency_frames, integrator_gain, identification=Iden
                                           telemetry.slopes["integrator commands"],
                                           telemetry.slopes["integrator probe"], latency_frames,
                                           n_history=identification.n_history, ridge=identification.ridge)
-    controller.metadata.update({"telemetry_wfe_nm": float(np.mean(telemetry.wfe["integrator"][:, start_frame:])),
-                                "integrator_gain": float(integrator_gain),
-                                **{f"identification_{key}": value
-                                   for key, value in identification.__dict__.items()}})
+    controller.identification.update({
+        "telemetry_wfe_nm": float(np.mean(telemetry.wfe["integrator"][:, start_frame:])),
+        "integrator_gain": float(integrator_gain),
+        **{f"identification_{key}": value for key, value in dataclasses.asdict(identification).items()}})
     return controller

@@ -335,17 +335,20 @@ class DataDrivenController(StreamingController):
         rho = self.command_ridge * np.trace(normal) / k
         self._inverse = -self.response.T @ np.linalg.inv(normal + rho * np.eye(k))    # p_{t+L} -> c*
         self._read = self.basis.T @ self.control                                      # y_t = s_t @ read.T
-        self.metadata = {"controller": "data-driven", "gain": self.gain, "n_history": self.n_history,
-                         "latency_frames": self.latency_frames, "command_ridge": self.command_ridge,
-                         **dict(metadata or {})}
+        #: How the model was identified (:meth:`fit`, :func:`aobook.closed_loop.identify`).
+        self.identification = dict(metadata or {})
         self.reset(1)
 
     def with_gain(self, gain):
         """The same identified model at another loop gain."""
-        own = {key: value for key, value in self.metadata.items()
-               if key not in ("controller", "gain", "n_history", "latency_frames", "command_ridge")}
         return DataDrivenController(self.control, self.response, self.weights, self.latency_frames, gain,
-                                    self.command_ridge, own)
+                                    self.command_ridge, self.identification)
+
+    @property
+    def metadata(self):
+        """The controller's settings and :attr:`identification`."""
+        return {"controller": "data-driven", "gain": self.gain, "n_history": self.n_history,
+                "latency_frames": self.latency_frames, "command_ridge": self.command_ridge, **self.identification}
 
     @staticmethod
     def lagged(series, n_lags, offset, first_frame, n_targets):

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aobook.loop import as_system, simulate
-from aobook.metrics import quadrature_excess, stabilisation_frame, standard_error
+from aobook.metrics import paired_difference, quadrature_excess, stabilisation_frame, standard_error
 from aobook.predictors.streaming import predict_sequences
 from aobook.wfs import IdealWFS
 
@@ -114,8 +114,7 @@ class LoopScores:
 
     def paired(self, name, reference):
         """Mean of ``name - reference`` per sequence (nm) and its standard error (nm)."""
-        diff = self.per_sequence(name) - self.per_sequence(reference)
-        return float(np.mean(diff)), standard_error(diff)
+        return paired_difference(self.per_sequence(name), self.per_sequence(reference))
 
     def slope_error_mean(self, reference, name, minus=None):
         """Mean RMS slope error (mas) of loop ``name`` against ``reference``, over sequences and

@@ -53,7 +53,7 @@ from tqdm import tqdm
 from aobook.atmosphere import PeriodicScreens
 from aobook.config import ARCSEC, check_positive
 
-__all__ = ["LongRun", "Vibration", "lattice_direction", "tilt_phase", "vibration_angles"]
+__all__ = ["LongRun", "Vibration", "lattice_direction", "line_wfe_nm", "tilt_phase", "vibration_angles"]
 
 #: Screen sides tried, smallest first (pixels): 2048 is 77 m at the book's pupil sampling.
 SCREEN_SIDES = (2048, 4096, 8192)
@@ -155,6 +155,20 @@ def tilt_phase(angles, config):
     metres = (np.arange(config.n_pupil) - (config.n_pupil - 1) / 2) * config.pixel_scale
     tilt = np.asarray(angles, dtype=float) * (2 * np.pi / PHASE_WAVELENGTH)
     return (tilt[..., 0, None, None] * metres[None, :] + tilt[..., 1, None, None] * metres[:, None]).astype(np.float32)
+
+
+def line_wfe_nm(line, system):
+    """RMS WFE (nm) of a vibration line's RMS tilt, uncorrected, as the system scores a residual.
+
+    Parameters
+    ----------
+    line : Vibration
+    system : aobook.loop.OpenLoopAO
+        Its :meth:`~aobook.loop.OpenLoopAO.wfe` (pupil and piston removal) scores the tilt.
+    """
+    axis = np.array([math.cos(math.radians(line.direction_deg)), math.sin(math.radians(line.direction_deg))])
+    plane = tilt_phase(axis * line.rms_mas * 1e-3 * ARCSEC, system.config)
+    return float(system.wfe(plane[None, None], np.zeros((1, 1, system.wfs.n_slopes)))[0, 0])
 
 
 def lattice_direction(n_screen, footprint_px, length_px):

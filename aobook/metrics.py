@@ -11,9 +11,9 @@ import warnings
 
 import numpy as np
 
-__all__ = ["H_BAND_NM", "PRACTICAL_STREHL", "SCORED_FROM_FRAME", "marechal_strehl", "persistence_mse",
-           "prediction_mse", "quadrature_excess", "stabilisation_frame", "standard_error", "strehl_threshold_nm",
-           "verdict"]
+__all__ = ["H_BAND_NM", "PRACTICAL_STREHL", "SCORED_FROM_FRAME", "marechal_strehl", "paired_difference",
+           "persistence_mse", "prediction_mse", "quadrature_excess", "stabilisation_frame", "standard_error",
+           "strehl_threshold_nm", "verdict"]
 
 #: Science wavelength of the book's verdicts: H band, nm.
 H_BAND_NM = 1650.0
@@ -105,6 +105,23 @@ def verdict(difference, reference_nm, strehl=PRACTICAL_STREHL, wavelength_nm=H_B
     if abs(gain) < strehl:
         return "negligible", gain
     return ("better" if mean < 0 else "worse"), gain
+
+
+def paired_difference(values, reference):
+    """Mean of ``values - reference`` sample by sample and its standard error (:func:`standard_error`).
+
+    Parameters
+    ----------
+    values, reference : array_like, shape (n,)
+        Per-sequence (or per-run) means of two loops on the same sequences (nm).
+
+    Returns
+    -------
+    (float, float)
+        The mean difference and its standard error, in the units of the inputs.
+    """
+    diff = np.asarray(values, dtype=float) - np.asarray(reference, dtype=float)
+    return float(np.mean(diff)), float(standard_error(diff))
 
 
 def standard_error(values, axis=0):

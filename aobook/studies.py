@@ -36,7 +36,7 @@ from aobook.comparison import PaperValue
 from aobook.config import SYSTEMS, SystemConfig, system_config
 from aobook.evaluation import check_protocol, score_predictors
 from aobook.loop import OpenLoopAO
-from aobook.metrics import standard_error
+from aobook.metrics import paired_difference
 from aobook.predictors import IteratedPredictor, StreamingLSTM, load_predictor
 from aobook.provenance import sha256
 from aobook.results import DATA, ResultsFile, jsonable
@@ -539,8 +539,7 @@ def book_results(study, quick, stored=True):
 
 def _pair(values, reference):
     """Mean per-sequence difference (nm) and its standard error, from two lists of per-sequence means."""
-    diff = np.asarray(values, dtype=float) - np.asarray(reference, dtype=float)
-    return [float(np.mean(diff)), standard_error(diff)]
+    return list(paired_difference(values, reference))
 
 
 def _merge_entry(entry, new):

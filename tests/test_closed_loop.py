@@ -308,8 +308,7 @@ def test_vibration_lines_in_the_closed_loop_cost_what_theory_says(loop):
     """
     import math
 
-    from aobook.config import ARCSEC
-    from aobook.long_runs import Vibration, tilt_phase
+    from aobook.long_runs import Vibration, line_wfe_nm
 
     lines = (Vibration(15.0, 10.0, 0.0, wander_hz=0.0), Vibration(45.0, 5.0, 90.0, wander_hz=0.0))
     profile = single_layer(wind_speed=15.0)
@@ -321,12 +320,7 @@ def test_vibration_lines_in_the_closed_loop_cost_what_theory_says(loop):
         with_lines, without = (float(np.mean(runs[k].wfe[name][:, 30:] ** 2)) for k in (lines, ()))
         return math.sqrt(max(with_lines - without, 0.0))
 
-    def line_nm(line):                                    # the WFE of the line's RMS tilt, uncorrected
-        axis = np.array([math.cos(math.radians(line.direction_deg)), math.sin(math.radians(line.direction_deg))])
-        plane = tilt_phase(axis * line.rms_mas * 1e-3 * ARCSEC, loop.config)
-        return float(loop.system.wfe(plane[None, None], np.zeros((1, 1, loop.system.wfs.n_slopes)))[0, 0])
-
-    nm = [line_nm(v) for v in lines]
+    nm = [line_wfe_nm(v, loop.system) for v in lines]
     delayed = math.sqrt(sum((2 * math.sin(math.pi * v.frequency_hz / rate) * w) ** 2 for v, w in zip(lines, nm)))
     assert excess("zero-delay") < 0.25 * delayed
     assert excess("delayed") == pytest.approx(delayed, rel=0.2)
