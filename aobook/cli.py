@@ -113,14 +113,16 @@ def _train(args):
         training_winds,
     )
     from aobook.predictors import LSTMPredictor, save_predictor
+    from aobook.telemetry import TELESCOPE_VIBRATIONS
     from aobook.training import TrainingRegime, train
 
     changes = {} if args.threshold is None else {"threshold": args.threshold}
     config = system_config(args.system, magnitude=args.magnitude, noise=not args.noise_free, **changes)
     ranges = {name: None if getattr(args, name) is None else tuple(getattr(args, name))
               for name in ("r0_range", "magnitude_range", "boiling_range")}
+    vibrations = TELESCOPE_VIBRATIONS if args.vibrations else ()
     spec = TrainingSetSpec(n_sequences=args.sequences, seed=args.seed,
-                           wind_speed_range=tuple(args.wind_speed_range), **ranges)
+                           wind_speed_range=tuple(args.wind_speed_range), vibrations=vibrations, **ranges)
     regime = TrainingRegime.preset(args.regime)
     overrides = {key: getattr(args, key) for key in ("epochs", "batch_size", "loss_on", "lr_patience")
                  if getattr(args, key) is not None}
@@ -460,6 +462,9 @@ def _build_parser(argv=()):
                     help="draw each chunk's guide-star magnitude in this range (default: --magnitude for all)")
     tr.add_argument("--boiling-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
                     help="draw each chunk's boiling rate per frame in this range, 1 = frozen (default: frozen)")
+    tr.add_argument("--vibrations", action="store_true",
+                    help="add the telescope's tip-tilt lines of the telemetry and closed-loop studies to every "
+                         "sequence (15 Hz, 10 mas along x; 45 Hz, 5 mas along y)")
     tr.add_argument("--hidden", type=int, nargs="+", default=[247, 226], help="LSTM sizes (247 226)")
     tr.add_argument("--latency", type=int, default=1, help="frames predicted ahead: 1 or 2 (1)")
     tr.add_argument("--seed", type=int, default=1, help="seed of the data and the training (1)")

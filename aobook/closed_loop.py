@@ -39,12 +39,11 @@ from tqdm import tqdm
 from aobook.controllers import DataDrivenController, Integrator, controlled_modes
 from aobook.evaluation import LoopScores, check_protocol
 from aobook.loop import _chunk, as_system, check_memory, delayed, rad_to_nm, simulate_chunk
-from aobook.long_runs import tilt_phase, vibration_angles
 from aobook.wfs import IdealWFS
 
 __all__ = ["INTEGRATOR_GAINS", "POLC_GAINS", "ClosedLoopAO", "ClosedLoopResult", "Identification", "close_loop",
            "effective_gain", "identify", "integrator_rejection", "run_closed_loop", "score_controllers",
-           "sinusoid_rejection", "tune_gain", "tuned_controllers"]
+           "sinusoid_rejection", "take_telemetry", "telemetry_kalman", "tune_gain", "tuned_controllers"]
 
 
 def integrator_rejection(frequency, gain, latency_frames=1, frame_rate=150.0):
@@ -334,13 +333,7 @@ def run_closed_loop(loop, profile, controllers, n_sequences, n_frames, seed=0, l
         lo, hi = c * chunk_sequences, min((c + 1) * chunk_sequences, n_sequences)
         b = hi - lo
         phase, open_slopes = simulate_chunk(system.wfs, profile, b, n_frames, child, _chunk(wind_speed, lo, hi),
-                                            _chunk(wind_direction, lo, hi))
-        if vibrations:
-            angles = vibration_angles(vibrations, b, n_frames, system.config.frame_rate,
-                                      np.random.default_rng(int(child.generate_state(5)[4])))
-            phase = phase + tilt_phase(angles, system.config)
-            open_noise = torch.Generator(device=system.wfs.device).manual_seed(int(child.generate_state(2)[1]))
-            open_slopes = system.wfs.measure(phase, generator=open_noise)
+                                            _chunk(wind_direction, lo, hi), vibrations=vibrations)
         for key, applied in (("zero-delay", open_slopes), ("delayed", delayed(open_slopes, latency_frames))):
             result.wfe[key][lo:hi] = system.wfe(phase, applied)
         terms = loop.pupil_terms(phase)
@@ -448,8 +441,8 @@ POLC_GAINS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 
 def tuned_controllers(loop, profile, predictors=None, latency_frames=1, integrator_gains=INTEGRATOR_GAINS,
                       polc_gains=POLC_GAINS, integrator_gain=None, n_sequences=20, n_frames=100, seed=9001,
-                      start_frame=30, progress=False, identification=None, vibrations=()):
-    """The integrator, POLC, POLC with each predictor and the data-driven controller, each at its best gain.
+                      start_frame=30, progress=False, identification=None, vibrations=(), kalman_lines=None):
+    """The integrator, POLC, POLC with each predictor and the controllers fitted on telemetry, each at its best gain.
 
     Parameters
     ----------
@@ -472,14 +465,20 @@ def tuned_controllers(loop, profile, predictors=None, latency_frames=1, integrat
         integrator at its chosen gain, then its own gain scanned over ``polc_gains``.
     vibrations : sequence of aobook.long_runs.Vibration
         In the tuning sequences and the telemetry (:func:`run_closed_loop`).
+    kalman_lines : dict, optional
+        Also ``"LQG + lines"``: POLC with the Kalman predictor with vibration lines
+        identified on the same telemetry (:func:`telemetry_kalman`; ``{"n_lines": N,
+        "contrasts": (...)}``), its gain scanned over ``polc_gains``. Needs
+        ``identification``.
 
     Returns
     -------
     controllers : dict of str to StreamingController
-        ``"integrator"``, ``"POLC"``, ``"POLC + NAME"`` and ``"data-driven"``.
+        ``"integrator"``, ``"POLC"``, ``"POLC + NAME"``, ``"data-driven"`` and ``"LQG + lines"``.
     tuning : dict
         For each: the chosen ``gain`` and the ``scan`` (:func:`tune_gain`); for the
-        data-driven controller also its identification's ``metadata``.
+        data-driven controller also its identification's ``metadata``, for LQG with lines
+        the contrasts' held-out scores and the Kalman predictor's ``metadata``.
     """
     import copy
 
@@ -502,14 +501,28 @@ def tuned_controllers(loop, profile, predictors=None, latency_frames=1, integrat
                                    vibrations=vibrations)
         controllers[name] = make(best)
         tuning[name] = {"gain": best, "scan": scan}
+    if kalman_lines and identification is None:
+        raise ValueError("kalman_lines needs identification: the Kalman predictor with lines is identified on "
+                         "the loop's telemetry")
     if identification is not None:
+        telemetry = take_telemetry(loop, profile, latency_frames, tuning["integrator"]["gain"], identification,
+                                   n_frames, progress, vibrations)
         identified = identify(loop, profile, latency_frames, tuning["integrator"]["gain"], identification, n_frames,
-                              progress, vibrations, start_frame)
+                              progress, vibrations, start_frame, telemetry=telemetry)
         best, scan = tune_gain(identified.with_gain, loop, profile, polc_gains, n_sequences, n_frames, seed=seed,
                                start_frame=start_frame, latency_frames=latency_frames, progress=progress,
                                vibrations=vibrations)
         controllers["data-driven"] = identified.with_gain(best)
         tuning["data-driven"] = {"gain": best, "scan": scan, "identification": dict(identified.metadata)}
+        if kalman_lines:
+            kalman, table = telemetry_kalman(loop, telemetry, profile, latency_frames, seed=identification.seed + 1,
+                                             **kalman_lines)
+            make = (lambda g: POLC(interaction, control, g, latency_frames, predictor=copy.deepcopy(kalman)))
+            best, scan = tune_gain(make, loop, profile, polc_gains, n_sequences, n_frames, seed=seed,
+                                   start_frame=start_frame, latency_frames=latency_frames, progress=progress,
+                                   vibrations=vibrations)
+            controllers["LQG + lines"] = make(best)
+            tuning["LQG + lines"] = {"gain": best, "scan": scan, "contrasts": table, "kalman": dict(kalman.metadata)}
     return controllers, tuning
 
 
@@ -541,8 +554,39 @@ class Identification:
     seed: int = 9002
 
 
+def take_telemetry(loop, profile, latency_frames, integrator_gain, identification=Identification(), n_frames=100,
+                   progress=False, vibrations=()):
+    """Telemetry of the integrator with a probe in its commands (:func:`run_closed_loop`, slopes kept).
+
+    Parameters
+    ----------
+    loop : ClosedLoopAO
+        The loop as it is, model error included: the telemetry is the night's own.
+    profile : aobook.atmosphere.LayerProfile
+    latency_frames : int
+    integrator_gain : float
+        The gain of the integrator that runs while the telemetry is taken.
+    identification : Identification
+        Its sequences, probe and seed.
+    n_frames : int
+        Frames of each telemetry sequence.
+    progress : bool
+    vibrations : sequence of aobook.long_runs.Vibration
+        The telescope's vibrations, in the telemetry as on the night.
+
+    Returns
+    -------
+    ClosedLoopResult
+        Under ``"integrator"``, ``"integrator commands"`` and ``"integrator probe"``.
+    """
+    integrator = {"integrator": Integrator(loop.control, integrator_gain, latency_frames)}
+    return run_closed_loop(loop, profile, integrator, identification.n_sequences, n_frames,
+                           seed=identification.seed, latency_frames=latency_frames, progress=progress,
+                           keep_slopes=True, probe_rms=identification.probe_rms, vibrations=vibrations)
+
+
 def identify(loop, profile, latency_frames, integrator_gain, identification=Identification(), n_frames=100,
-             progress=False, vibrations=(), start_frame=30):
+             progress=False, vibrations=(), start_frame=30, telemetry=None):
     """Telemetry of the integrator with a probe in its commands, and the data-driven controller fitted on it.
 
     Parameters
@@ -561,6 +605,9 @@ def identify(loop, profile, latency_frames, integrator_gain, identification=Iden
         The telescope's vibrations, in the telemetry as on the night.
     start_frame : int
         The first frame of ``telemetry_wfe_nm``.
+    telemetry : ClosedLoopResult, optional
+        The telemetry :func:`take_telemetry` took with these arguments, if it has
+        already been taken.
 
     Returns
     -------
@@ -571,10 +618,9 @@ def identify(loop, profile, latency_frames, integrator_gain, identification=Iden
     """
     check_protocol(identification.n_sequences, n_frames, start_frame, latency_frames,
                    names={"n_sequences": "identification.n_sequences"})
-    integrator = {"integrator": Integrator(loop.control, integrator_gain, latency_frames)}
-    telemetry = run_closed_loop(loop, profile, integrator, identification.n_sequences, n_frames,
-                                seed=identification.seed, latency_frames=latency_frames, progress=progress,
-                                keep_slopes=True, probe_rms=identification.probe_rms, vibrations=vibrations)
+    if telemetry is None:
+        telemetry = take_telemetry(loop, profile, latency_frames, integrator_gain, identification, n_frames,
+                                   progress, vibrations)
     controller = DataDrivenController.fit(loop.control, telemetry.slopes["integrator"],
                                           telemetry.slopes["integrator commands"],
                                           telemetry.slopes["integrator probe"], latency_frames,
@@ -584,3 +630,64 @@ def identify(loop, profile, latency_frames, integrator_gain, identification=Iden
         "integrator_gain": float(integrator_gain),
         **{f"identification_{key}": value for key, value in dataclasses.asdict(identification).items()}})
     return controller
+
+
+def telemetry_kalman(loop, telemetry, profile, latency_frames, n_lines, contrasts, seed=0, held_out=1 / 3,
+                     start_frame=10):
+    """The Kalman predictor with vibration lines of the pseudo-open-loop slopes of closed-loop telemetry.
+
+    The pseudo-open-loop slopes ``s_t + D a_t`` are rebuilt from the residual slopes and
+    the commands the DM held (probe included) with the loop's own interaction matrix, as
+    POLC rebuilds them. :meth:`aobook.predictors.KalmanPredictor.fit` identifies on them
+    the KL modes, each mode's AR(2) and up to ``n_lines`` lines per mode; the noise is the
+    sensor model's (:func:`aobook.wfs.slope_noise_covariance`). The least line contrast
+    is the one of ``contrasts`` whose filter, fitted on the first sequences, best predicts
+    the last ``held_out`` of them (MSE against the next measured pseudo-open-loop slopes
+    from ``start_frame`` on); the filter is then fitted on all of them with it.
+
+    Parameters
+    ----------
+    loop : ClosedLoopAO
+    telemetry : ClosedLoopResult
+        From :func:`take_telemetry`.
+    profile : aobook.atmosphere.LayerProfile
+        The turbulence of the phase on which the sensor model's noise is measured.
+    latency_frames : int
+    n_lines : int
+    contrasts : sequence of float
+    seed : int
+        Seed of the sensor model's phase and noise.
+    held_out : float
+        Fraction of the sequences that scores the contrasts.
+    start_frame : int
+
+    Returns
+    -------
+    predictor : aobook.predictors.KalmanPredictor
+    table : list of dict
+        ``line_contrast`` and the held-out ``mse`` (arcsec^2) of each candidate.
+    """
+    from aobook.atmosphere import phase_frames
+    from aobook.predictors import KalmanPredictor, predict_sequences
+    from aobook.wfs import slope_noise_covariance
+
+    pol = (telemetry.slopes["integrator"] + telemetry.slopes["integrator commands"] @ loop.interaction.T
+           ).astype(np.float64)
+    n_fit = int(round(len(pol) * (1 - held_out)))
+    if not 1 <= n_fit < len(pol):
+        raise ValueError(f"held_out = {held_out!r} leaves no sequence to fit or none to score among {len(pol)}")
+    if not contrasts:
+        raise ValueError("contrasts is empty: give one or more line contrasts")
+    noise = slope_noise_covariance(loop.config, phase_frames(profile, loop.config, 1, 400, seed=seed)[0],
+                                   seed=seed + 1)
+
+    def fitted(sequences, contrast):
+        return KalmanPredictor.fit(sequences, noise, latency_frames=latency_frames, remove_mean=False,
+                                   n_lines=n_lines, line_contrast=contrast)
+    table = []
+    for contrast in contrasts:
+        prediction = predict_sequences(fitted(pol[:n_fit], contrast), pol[n_fit:])
+        table.append({"line_contrast": float(contrast),
+                      "mse": float(np.mean((prediction[:, start_frame:] - pol[n_fit:, start_frame:]) ** 2))})
+    best = min(table, key=lambda row: row["mse"])["line_contrast"]
+    return fitted(pol, best), table

@@ -79,6 +79,9 @@ class TrainingSetSpec:
     boiling_range : tuple of float, optional
         Draw each chunk's boiling rate (per frame, in (0, 1]; 1 is frozen flow) uniformly
         in this range (:class:`aobook.atmosphere.LayerProfile`); None: frozen flow.
+    vibrations : tuple of aobook.long_runs.Vibration
+        The telescope's tip-tilt lines in every sequence, each with its own phase and
+        frequency wander (:func:`aobook.loop.simulate_chunk`); none by default.
     """
 
     n_sequences: int = 100_000
@@ -92,6 +95,7 @@ class TrainingSetSpec:
     r0_range: tuple | None = None
     magnitude_range: tuple | None = None
     boiling_range: tuple | None = None
+    vibrations: tuple = ()
 
     def __post_init__(self):
         for name in ("n_sequences", "n_frames", "chunk_sequences"):
@@ -121,12 +125,13 @@ class TrainingSetSpec:
             object.__setattr__(self, name, (lo, hi))
 
     def to_dict(self):
-        """The fields as a dictionary, without the ranges left at None.
+        """The fields as a dictionary, without the ranges left at None nor an empty ``vibrations``.
 
-        The sets defined before the ranges existed thus keep their cache keys and records.
+        The sets defined before these fields existed thus keep their cache keys and records.
         """
         return {key: value for key, value in asdict(self).items()
-                if not (key in ("r0_range", "magnitude_range", "boiling_range") and value is None)}
+                if not (key in ("r0_range", "magnitude_range", "boiling_range") and value is None)
+                and not (key == "vibrations" and not value)}
 
 
 def cache_dir():
@@ -273,7 +278,8 @@ def _generate_slopes(config, spec, key, folder, progress, device):
             r0, magnitude, boiling = conditions[c]
             sensor = wfs if magnitude is None else ShackHartmann(config.replace(magnitude=magnitude), device=device)
             _, chunk = simulate_chunk(sensor, single_layer(r0, spec.L0, boiling=boiling), hi - lo, spec.n_frames,
-                                      child, wind_speed=speeds[lo:hi], wind_direction=directions[lo:hi])
+                                      child, wind_speed=speeds[lo:hi], wind_direction=directions[lo:hi],
+                                      vibrations=spec.vibrations)
             if folder:
                 atomic_write(folder / f"chunk-{c:06d}.npy", lambda tmp, chunk=chunk: _save_npy(tmp, chunk))
         if out is not None:

@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from aobook.atmosphere import phase_frames
 from aobook.dm import DeformableMirror, control_matrix, interaction_matrix
+from aobook.long_runs import tilt_phase, vibration_angles
 from aobook.metrics import quadrature_excess
 from aobook.wfs import PHASE_WAVELENGTH, ShackHartmann, n_slopes, pupil_mask
 
@@ -214,7 +215,7 @@ def bandwidth_error(wfe_delayed, wfe_zero, start_frame=0):
 
 
 def simulate_chunk(wfs, profile, n_sequences, n_frames, seed_sequence, wind_speed=None,
-                   wind_direction=None):
+                   wind_direction=None, vibrations=()):
     """Phase and measured slopes of one chunk of sequences: the one simulation path.
 
     Both :func:`simulate` and the training-set generator
@@ -232,6 +233,9 @@ def simulate_chunk(wfs, profile, n_sequences, n_frames, seed_sequence, wind_spee
         Seeds the phase screens and, independently, the WFS noise.
     wind_speed, wind_direction : array_like, optional
         As for :func:`aobook.atmosphere.phase_frames`.
+    vibrations : sequence of aobook.long_runs.Vibration
+        The telescope's tip-tilt lines, added to the phase (their phases and wander drawn
+        from a third, independent seed of ``seed_sequence``); none by default.
 
     Returns
     -------
@@ -243,6 +247,10 @@ def simulate_chunk(wfs, profile, n_sequences, n_frames, seed_sequence, wind_spee
     phase_seed, noise_seed = seed_sequence.generate_state(2)
     phase = phase_frames(profile, wfs.config, n_sequences, n_frames, seed=int(phase_seed),
                          wind_speed=wind_speed, wind_direction=wind_direction)
+    if vibrations:
+        rng = np.random.default_rng(int(seed_sequence.generate_state(5)[4]))
+        phase = phase + tilt_phase(vibration_angles(vibrations, n_sequences, n_frames, wfs.config.frame_rate, rng),
+                                   wfs.config)
     generator = torch.Generator(device=wfs.device).manual_seed(int(noise_seed))
     return phase, wfs.measure(phase, generator=generator)
 

@@ -11,6 +11,9 @@ the run's second half:
   the run itself, its history and ridge chosen for each ``T`` on separate tuning runs;
 - **Kalman, T s**: the modal AR(2) Kalman predictor identified on the first ``T`` seconds,
   its noise from the sensor model (:func:`aobook.wfs.slope_noise_covariance`);
+- **Kalman + lines, T s** (where a scenario asks for it): the same with a resonant AR(2)
+  state for each vibration line found in a mode's spectrum, the lines' least contrast
+  chosen on the tuning runs;
 - **sliding LMMSE**: refitted every N s on the last W s as it runs
   (:class:`aobook.predictors.SlidingLinearPredictor`), N, W, history and ridge tuned;
 - **RLS**: exponentially forgotten least squares from persistence, never reset
@@ -75,6 +78,11 @@ class TelemetryScenario:
         the middle of the run. Equal ends give a constant wind either way.
     vibrations : tuple of aobook.long_runs.Vibration
         Tip-tilt lines of the telescope (none by default).
+    kalman_lines : dict
+        Also the Kalman filters with vibration lines (``"Kalman + lines, T s"``):
+        ``{"n_lines": N, "contrasts": (...)}``, the lines looked for per mode and the
+        line contrasts (:meth:`~aobook.predictors.KalmanPredictor.fit`) the tuning runs
+        choose from for each ``T`` (none by default).
     """
 
     name: str
@@ -83,10 +91,14 @@ class TelemetryScenario:
     wind_direction: tuple = (0.0, 0.0)
     change: str = "drift"
     vibrations: tuple = ()
+    kalman_lines: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.change not in ("drift", "step"):
             raise ValueError(f"change = {self.change!r}; allowed: 'drift', 'step'")
+        if self.kalman_lines and (set(self.kalman_lines) != {"n_lines", "contrasts"}
+                                  or self.kalman_lines["n_lines"] < 1 or not self.kalman_lines["contrasts"]):
+            raise ValueError(f"kalman_lines = {self.kalman_lines!r}: give n_lines >= 1 and one or more contrasts")
 
     @property
     def constant(self):
@@ -104,12 +116,13 @@ class TelemetryScenario:
     def definition(self):
         """The scenario as it reads back from JSON (what a stored entry is matched on).
 
-        A scenario without vibrations leaves the key out, as it was defined before they
-        existed, so that its stored entry still matches.
+        A scenario without vibrations or Kalman lines leaves the key out, as it was
+        defined before they existed, so that its stored entry still matches.
         """
         out = jsonable(dataclasses.asdict(self))
-        if not self.vibrations:
-            out.pop("vibrations")
+        for key in ("vibrations", "kalman_lines"):
+            if not out[key]:
+                out.pop(key)
         return out
 
 
@@ -264,6 +277,10 @@ class TelemetryStudy:
 #: and SPHERE, 10 mas RMS at 15 Hz along x and 5 mas at 45 Hz along y, wandering 0.5 Hz.
 TELESCOPE_VIBRATIONS = (Vibration(15.0, 10.0, 0.0), Vibration(45.0, 5.0, 90.0))
 
+#: The Kalman filters with lines of the vibration scenario: up to two lines per mode, the
+#: least contrast of a line chosen on the tuning run from these.
+KALMAN_LINES = {"n_lines": 2, "contrasts": (4.0, 10.0, 30.0)}
+
 #: The telemetry study: at magnitudes 10 and 6 at the paper's 15 m/s, a wind that drifts
 #: in speed and direction over the minute, one whose speed steps half-way through it (both
 #: within the networks' training range of 10-15 m/s), and a telescope that shakes.
@@ -272,7 +289,7 @@ TELEMETRY = TelemetryStudy(scenarios=(
     TelemetryScenario("15 m/s, magnitude 6", magnitude=6.0),
     TelemetryScenario("drift, magnitude 10", wind_speed=(10.0, 15.0), wind_direction=(0.0, 30.0)),
     TelemetryScenario("step, magnitude 10", wind_speed=(10.0, 15.0), change="step"),
-    TelemetryScenario("vibrations, magnitude 10", vibrations=TELESCOPE_VIBRATIONS)),
+    TelemetryScenario("vibrations, magnitude 10", vibrations=TELESCOPE_VIBRATIONS, kalman_lines=KALMAN_LINES)),
     quick={"scenarios": ("15 m/s, magnitude 10",)})
 
 
@@ -304,6 +321,29 @@ def _fitted_on_first(slopes, n_frames, histories, ridges, latency):
                 out.setdefault((n, ridge), []).append(ridge_solve(gram[np.ix_(cols, cols)], cross[cols], ridge,
                                                              towards=persistence(n, n_slopes), constant=False))
     return out
+
+
+def _tuned_lines(tune, n_fit, noise, basis, latency, start, n_lines, contrasts):
+    """The line contrast of the Kalman filter with lines that predicts the tuning runs best.
+
+    Each candidate is fitted on the first ``n_fit`` frames of each tuning run and scored
+    on the run's frames from ``start`` on (MSE against the measured slopes).
+
+    Returns
+    -------
+    table : list of dict
+        ``line_contrast``, ``mse`` (arcsec^2) and the lines found per run.
+    chosen : float
+        The best contrast.
+    """
+    table = []
+    for contrast in contrasts:
+        models = [KalmanPredictor.fit(run[None, :n_fit], noise, latency_frames=latency, remove_mean=False,
+                                      modes=basis, n_lines=n_lines, line_contrast=contrast) for run in tune]
+        prediction = np.concatenate([predict_sequences(k, run[None]) for k, run in zip(models, tune)])
+        table.append({"line_contrast": contrast, "mse": _score_window_mse(prediction, tune, start),
+                      "n_lines_found": [len(k.metadata["lines"]) for k in models]})
+    return table, min(table, key=lambda row: row["mse"])["line_contrast"]
 
 
 def _predict_from(slopes, weights, n_history, latency, start):
@@ -400,6 +440,17 @@ def _entry(study, index, scenario, networks, progress):
         fits[name] = {"fit_frames": n_fit, **{key: [k.metadata[key] for k in kalman]
                                               for key in ("n_modes_without_turbulence", "n_modes_projected")}}
         flop[name] = int(kalman[0].flop_per_frame())
+        if scenario.kalman_lines:
+            name = f"Kalman + lines {seconds:g} s"
+            selection[name], chosen = _tuned_lines(tune, n_fit, noise, basis, L, start, **scenario.kalman_lines)
+            resonant = [KalmanPredictor.fit(run[None, :n_fit], noise, latency_frames=L, remove_mean=False,
+                                            modes=basis, n_lines=scenario.kalman_lines["n_lines"],
+                                            line_contrast=chosen) for run in slopes]
+            applied[name] = np.concatenate([predict_sequences(k, run[None]) for k, run in zip(resonant, slopes)])
+            fits[name] = {"fit_frames": n_fit, "line_contrast": chosen,
+                          "lines": [[{key: round(line[key], 6) for key in ("mode", "frequency", "variance", "radius")}
+                                     for line in k.metadata["lines"]] for k in resonant]}
+            flop[name] = int(max(k.flop_per_frame() for k in resonant))
     # the sliding LMMSE, RLS and frozen flow: tuned on the tuning runs, then run over the test runs
     candidates = {
         "sliding LMMSE": [dict(window_frames=study.frames(w), refit_every=study.frames(n), n_history=h, ridge=r)

@@ -130,6 +130,10 @@ def streaming(model, n_frames):
     others["KalmanPredictor, AR(2) on 72 modes"] = KalmanPredictor(
         np.linalg.qr(rng.standard_normal((n, n)))[0], np.zeros(n), np.full(n, 1.5), np.full(n, -0.6),
         np.full(n, 1e-4), np.full(n, 1e-4))
+    # with two line states per mode (the telemetry study's n_lines = 2): 6 states per mode
+    others["KalmanPredictor, AR(2) and 2 lines on 72 modes"] = KalmanPredictor(
+        np.linalg.qr(rng.standard_normal((n, n)))[0], np.zeros(n), np.full(n, 1.5), np.full(n, -0.6),
+        np.full(n, 1e-4), np.full(n, 1e-4), lines=(np.full((n, 2), 1.0), np.full((n, 2), -0.98), np.full((n, 2), 1e-5)))
     others["FrozenFlowPredictor, lag 2"] = FrozenFlowPredictor.from_config(SystemConfig(), lag_frames=2)
     for n_history, window_s in ((2, 3), (5, 30)):          # refitted every second
         others[f"SlidingLinearPredictor, {n_history} frames, {window_s} s window"] = SlidingLinearPredictor(

@@ -137,3 +137,33 @@ def test_identified_on_the_ao_loop_it_beats_the_integrator():
                                n_sequences=16, n_frames=60, seed=77, start_frame=30)
     diff, sem = scores.paired("data-driven", "integrator")
     assert diff < -2 * sem and diff < -5.0
+
+
+def test_the_kalman_predictor_with_lines_is_identified_on_the_loops_own_telemetry():
+    """From closed-loop telemetry with the telescope's lines (80 probed sequences of 100
+    frames at magnitude 10), the pseudo-open-loop slopes rebuilt with the loop's
+    interaction matrix are the open-loop slopes of the same phase to within their noise
+    (their difference has less than half the open-loop slopes' RMS, about the noise's
+    share at magnitude 10), and the Kalman fit finds both lines in them, each within
+    1.5 Hz (one Welch bin at 100 frames) of the frequency put in, among its four
+    strongest lines; each contrast offered is scored on the held-out sequences."""
+    from aobook.atmosphere import single_layer
+    from aobook.closed_loop import ClosedLoopAO, Identification, take_telemetry, telemetry_kalman
+    from aobook.config import SystemConfig
+    from aobook.telemetry import TELESCOPE_VIBRATIONS
+
+    loop = ClosedLoopAO(SystemConfig(magnitude=10.0))
+    profile = single_layer(wind_speed=15.0)
+    telemetry = take_telemetry(loop, profile, 1, 1.1, Identification(n_sequences=80), n_frames=100,
+                               vibrations=TELESCOPE_VIBRATIONS)
+    pol = telemetry.slopes["integrator"] + telemetry.slopes["integrator commands"] @ loop.interaction.T
+    open_loop = telemetry.slopes["open loop"]
+    assert np.std(pol[:, 1:] - open_loop[:, 1:]) < 0.5 * np.std(open_loop)
+    kalman, table = telemetry_kalman(loop, telemetry, profile, 1, n_lines=2, contrasts=(4.0, 30.0), seed=3)
+    assert [row["line_contrast"] for row in table] == [4.0, 30.0] and all(np.isfinite(r["mse"]) for r in table)
+    strongest = sorted(kalman.metadata["lines"], key=lambda line: -line["variance"])[:4]
+    found_hz = [line["frequency"] * loop.config.frame_rate for line in strongest]
+    for line in TELESCOPE_VIBRATIONS:
+        assert min(abs(f - line.frequency_hz) for f in found_hz) < 1.5, (line, found_hz)
+    with pytest.raises(ValueError, match="contrasts"):
+        telemetry_kalman(loop, telemetry, profile, 1, n_lines=2, contrasts=())

@@ -128,3 +128,26 @@ def test_a_wide_set_draws_each_chunks_seeing_magnitude_and_boiling():
         ds.TrainingSetSpec(boiling_range=(0.0, 1.0))
     with pytest.raises(ValueError, match="r0_range"):
         ds.TrainingSetSpec(r0_range=(0.3,))
+
+
+def test_a_set_with_vibrations_adds_the_lines_tilt_to_the_same_turbulence():
+    """On the noise-free WFS the slopes with the telescope's lines minus those without are
+    the lines' tilt as the centroider reads it: their mean over the subapertures has the
+    lines' RMS on each axis (10 mas along x, 5 along y) within 20 % (60 sequences of 30
+    frames; the thresholded centre of gravity reads a small shift of each turbulent spot
+    with its own gain, so subaperture by subaperture it varies), and the same seed gives
+    the same set."""
+    from aobook.telemetry import TELESCOPE_VIBRATIONS
+
+    config = CONFIG.replace(noise=False)
+    still = ds.TrainingSetSpec(n_sequences=60, n_frames=30, chunk_sequences=30, seed=5)
+    shaking = ds.TrainingSetSpec(n_sequences=60, n_frames=30, chunk_sequences=30, seed=5,
+                                 vibrations=TELESCOPE_VIBRATIONS)
+    a = ds.generate_slopes(config, still, cache=False, progress=False)
+    b = ds.generate_slopes(config, shaking, cache=False, progress=False)
+    assert np.array_equal(b, ds.generate_slopes(config, shaking, cache=False, progress=False))
+    half = a.shape[-1] // 2
+    tilt = (b - a).reshape(60, 30, 2, half)
+    rms_mas = 1e3 * np.sqrt(np.mean(tilt.mean(axis=-1) ** 2, axis=(0, 1)))
+    assert rms_mas == pytest.approx([10.0, 5.0], rel=0.2)
+    assert "vibrations" not in still.to_dict() and len(shaking.to_dict()["vibrations"]) == 2

@@ -160,3 +160,83 @@ def test_on_simulated_telemetry_it_beats_persistence_on_every_mode():
     persistence = np.mean(((measured[0, later.start - 1:later.stop - 1] - clean[0, later]) @ model.modes) ** 2,
                           axis=0)
     assert np.all(kalman < persistence)
+
+
+def _resonant(frequency, radius):
+    """AR(2) coefficients of a line at ``frequency`` (cycles per frame) with pole radius ``radius``."""
+    return 2 * radius * np.cos(2 * np.pi * frequency), -radius ** 2
+
+
+def test_a_mode_with_a_line_is_filtered_as_the_riccati_equations_say():
+    """Theory check. One mode that is the sum of an AR(2) turbulence and a resonant AR(2)
+    line (0.2 cycles per frame, pole radius 0.99) behind white noise: the filter with the
+    true model predicts the noise-free mode one frame ahead with the steady-state error
+    h^T P h of the joint Riccati equation, within 4 %, and below the filter that models the
+    mode as one AR(2) fitted to its autocovariance."""
+    rng = np.random.default_rng(21)
+    (phi1, phi2, q), (l1, l2), lq, r = MODES[0], _resonant(0.2, 0.99), 0.05, 0.25
+    n_seq, n_frames, burn = 200, 600, 400
+    a, v = np.zeros((n_seq, n_frames + burn)), np.zeros((n_seq, n_frames + burn))
+    for t in range(2, n_frames + burn):
+        a[:, t] = phi1 * a[:, t - 1] + phi2 * a[:, t - 2] + np.sqrt(q) * rng.standard_normal(n_seq)
+        v[:, t] = l1 * v[:, t - 1] + l2 * v[:, t - 2] + np.sqrt(lq) * rng.standard_normal(n_seq)
+    clean = (a + v)[:, burn:, None]
+    noisy = clean + np.sqrt(r) * rng.standard_normal(clean.shape)
+    model = KalmanPredictor(np.eye(1), np.zeros(1), [phi1], [phi2], [q], [r], n_transient=400,
+                            lines=([[l1]], [[l2]], [[lq]]))
+    start = 200
+    mse = float(np.mean((predict_sequences(model, noisy)[:, start:] - clean[:, start:]) ** 2))
+    assert mse == pytest.approx(float(model.steady_prediction_variance[0]), rel=0.04)
+    single = KalmanPredictor.fit(noisy[:, :300], r * np.eye(1), remove_mean=False)
+    assert mse < float(np.mean((predict_sequences(single, noisy)[:, start:] - clean[:, start:]) ** 2))
+    assert model.flop_per_frame() > single.flop_per_frame()
+
+
+def _with_lines(n_sequences, n_frames, seed):
+    """The three AR(2) modes of :func:`_ar2_slopes` plus a line at 0.3 cycles per frame (RMS 1) in
+    the first mode and one at 0.1 (RMS 0.5) in the third, each sequence's frequencies off by
+    0.002 RMS; the noisy and the noise-free slopes."""
+    noisy, clean = _ar2_slopes(n_sequences, n_frames, 0.5, seed)
+    rotation, _ = np.linalg.qr(np.random.default_rng(99).standard_normal((len(MODES), len(MODES))))
+    rng = np.random.default_rng(seed + 100)
+    for mode, frequency, rms in LINES:
+        f = frequency + 0.002 * rng.standard_normal((n_sequences, 1))
+        start = rng.uniform(0, 2 * np.pi, (n_sequences, 1))
+        line = np.sqrt(2) * rms * np.sin(2 * np.pi * f * np.arange(n_frames) + start)
+        noisy, clean = noisy + line[..., None] * rotation[:, mode], clean + line[..., None] * rotation[:, mode]
+    return noisy, clean, rotation
+
+
+#: The lines of :func:`_with_lines`: (mode, frequency in cycles per frame, RMS).
+LINES = ((0, 0.3, 1.0), (2, 0.1, 0.5))
+
+
+def test_vibration_lines_are_found_in_the_telemetry_and_predicted():
+    """On 12 s of telemetry (8 sequences of 1,500 frames) the fit finds the two lines and no
+    other, each at its frequency within 0.002 cycles per frame and with its variance within
+    15 %; on other sequences the Kalman filter with them leaves less than a third of the
+    lines' variance (measured 0.26) in its one-frame error beyond that of the same filter on
+    the same turbulence without lines, where the filter without line states leaves more
+    than twice it (measured 2.4)."""
+    fit, _, rotation = _with_lines(8, 1500, 1)
+    resonant = KalmanPredictor.fit(fit, 0.25 * np.eye(3), modes=rotation, remove_mean=False, n_lines=2)
+    plain = KalmanPredictor.fit(fit, 0.25 * np.eye(3), modes=rotation, remove_mean=False)
+    found = sorted((line["mode"], line["frequency"], line["variance"]) for line in resonant.metadata["lines"])
+    assert [m for m, _, _ in found] == [mode for mode, _, _ in LINES]
+    for (_, frequency, variance), (_, true_frequency, rms) in zip(found, LINES):
+        assert frequency == pytest.approx(true_frequency, abs=0.002) and variance == pytest.approx(rms ** 2, rel=0.15)
+    test, clean, _ = _with_lines(50, 600, 2)
+    still_fit, _ = _ar2_slopes(8, 1500, 0.5, 1)
+    still_test, still_clean = _ar2_slopes(50, 600, 0.5, 2)
+    still = KalmanPredictor.fit(still_fit, 0.25 * np.eye(3), modes=rotation, remove_mean=False)
+    start = 100
+
+    def mse(model, noisy, truth):
+        return float(np.mean(np.sum((predict_sequences(model, noisy)[:, start:] - truth[:, start:]) ** 2, axis=-1)))
+    floor, lines = mse(still, still_test, still_clean), sum(rms ** 2 for _, _, rms in LINES)
+    assert mse(resonant, test, clean) - floor < lines / 3
+    assert mse(plain, test, clean) - floor > 2 * lines
+    with pytest.raises(ValueError, match="n_lines"):
+        KalmanPredictor.fit(fit, 0.25 * np.eye(3), n_lines=-1)
+    with pytest.raises(ValueError, match="too few"):
+        KalmanPredictor.fit(fit[:, :10], 0.25 * np.eye(3), n_lines=1)

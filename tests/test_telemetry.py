@@ -63,3 +63,22 @@ def test_a_drift_and_a_step_follow_their_schedules():
     np.testing.assert_array_equal(speed, [10, 10, 15, 15])
     np.testing.assert_array_equal(direction, [0, 0, 0, 0])
     assert TelemetryScenario("c").constant and not TelemetryScenario("s", wind_speed=(10.0, 15.0)).constant
+
+
+def test_a_scenario_with_kalman_lines_adds_them_tuned_on_the_tuning_run(tmp_path, monkeypatch):
+    """The vibration lines' Kalman filters join the plain ones, each T with the contrast the
+    tuning run chose among the scenario's, and the lines each test run's fit found."""
+    monkeypatch.setenv("AOBOOK_CACHE", str(tmp_path / "cache"))
+    shaking = TelemetryScenario("vibrations", vibrations=telemetry.TELESCOPE_VIBRATIONS,
+                                kalman_lines={"n_lines": 1, "contrasts": (4.0, 30.0)})
+    study = _tiny(scenarios=(shaking,))
+    entry = reproduce_telemetry(study, save=tmp_path / "t.json", progress=False)["scenarios"]["vibrations"]
+    for seconds in study.fit_seconds:
+        name = f"Kalman + lines {seconds:g} s"
+        assert np.isfinite(entry["loops"][name]["mean_nm"]), name
+        assert [row["line_contrast"] for row in entry["selection"][name]] == [4.0, 30.0]
+        assert entry["fits"][name]["line_contrast"] in (4.0, 30.0) and len(entry["fits"][name]["lines"]) == 2
+    assert entry["definition"]["kalman_lines"] == {"n_lines": 1, "contrasts": [4.0, 30.0]}
+    assert "kalman_lines" not in TelemetryScenario("still").definition()
+    with pytest.raises(ValueError, match="kalman_lines"):
+        TelemetryScenario("bad", kalman_lines={"n_lines": 0, "contrasts": (4.0,)})
