@@ -40,7 +40,8 @@ from aobook.metrics import paired_difference
 from aobook.predictors import IteratedPredictor, StreamingLSTM, load_predictor
 from aobook.provenance import sha256
 from aobook.results import DATA, ResultsFile, jsonable
-from aobook.telemetry import TELEMETRY, TELESCOPE_VIBRATIONS, TelemetryStudy, load_telemetry, reproduce_telemetry
+from aobook.telemetry import (KALMAN_LINES, TELEMETRY, TELESCOPE_VIBRATIONS, TelemetryStudy, load_telemetry,
+                              reproduce_telemetry)
 from aobook.wfs import n_slopes
 
 __all__ = ["CLOSED_LOOP", "DATA", "PAPER_FIGURES", "SCHEMA", "STUDIES", "ClosedLoopScenario", "ClosedLoopStudy",
@@ -704,6 +705,10 @@ class ClosedLoopScenario:
     vibrations : tuple of aobook.long_runs.Vibration
         Tip-tilt lines of the telescope in every sequence: tuning, telemetry and test
         (the predictors are fitted on open-loop slopes without them).
+    kalman_lines : dict, optional
+        Also run ``"LQG + lines"``, POLC with the Kalman predictor with vibration lines
+        identified on the data-driven controller's telemetry
+        (:func:`aobook.closed_loop.telemetry_kalman`): ``{"n_lines": N, "contrasts": (...)}``.
     """
 
     name: str
@@ -720,10 +725,16 @@ class ClosedLoopScenario:
     polc_gains: tuple | None = None
     data_driven: Identification | None = None
     vibrations: tuple = ()
+    kalman_lines: dict | None = None
+
+    def __post_init__(self):
+        if self.kalman_lines is not None and self.data_driven is None:
+            raise ValueError(f"scenario {self.name!r}: kalman_lines needs data_driven (the telemetry it is "
+                             f"identified on)")
 
     def definition(self):
         """The scenario as its results entry records it (the overrides only where set)."""
-        return _definition(self, added=("integrator_gains", "polc_gains", "data_driven", "vibrations"))
+        return _definition(self, added=("integrator_gains", "polc_gains", "data_driven", "vibrations", "kalman_lines"))
 
     def layer_profile(self, r0):
         """The single layer of the test at Fried parameter ``r0`` (m)."""
@@ -736,7 +747,8 @@ class ClosedLoopScenario:
     def loops(self):
         """The controllers of this scenario."""
         return ("integrator", "POLC", *(f"POLC + {name}" for name in self.predictors),
-                *(("data-driven",) if self.data_driven is not None else ()))
+                *(("data-driven",) if self.data_driven is not None else ()),
+                *(("LQG + lines",) if self.kalman_lines is not None else ()))
 
 
 @dataclass(frozen=True)
@@ -846,7 +858,7 @@ def _closed_loop_entry(study, scenario, networks, progress):
         integrator_gains=scenario.integrator_gains or study.integrator_gains,
         polc_gains=scenario.polc_gains or study.polc_gains, n_sequences=study.tune_sequences, n_frames=study.n_frames,
         seed=study.tune_seed, start_frame=study.start_frame, progress=progress, identification=scenario.data_driven,
-        vibrations=scenario.vibrations)
+        vibrations=scenario.vibrations, kalman_lines=scenario.kalman_lines)
     n_sequences = scenario.n_sequences or study.n_sequences
     scores = score_controllers(loop, profile, controllers, n_sequences, study.n_frames, seed=study.seed,
                                start_frame=study.start_frame, latency_frames=scenario.latency_frames,
@@ -961,11 +973,14 @@ _GAIN_SCANS = tuple(ClosedLoopScenario(f"magnitude {m:g}, latency {k}, no predic
 _LQG = (ClosedLoopScenario("magnitude 10, latency 1, LQG", predictors=("kalman",)),)
 
 #: The telescope's vibration lines (:data:`aobook.telemetry.TELESCOPE_VIBRATIONS`, 15 and
-#: 45 Hz) in the closed loop: the integrator, POLC with the predictors fitted without them,
-#: and the data-driven controller identified with them in its telemetry.
+#: 45 Hz) in the closed loop: the integrator, POLC with the predictors fitted without them
+#: (LQG among them), and the data-driven controller and LQG with the lines' states
+#: (:data:`aobook.telemetry.KALMAN_LINES`) identified with them in their telemetry.
 _VIBRATIONS = (ClosedLoopScenario("vibrations, magnitude 10, latency 1", n_sequences=200,
+                                  predictors=("LSTM",) + REFERENCE_BASELINES + ("kalman",),
                                   integrator_gains=_COARSE_INTEGRATOR_GAINS, polc_gains=_COARSE_POLC_GAINS,
-                                  data_driven=Identification(), vibrations=TELESCOPE_VIBRATIONS),)
+                                  data_driven=Identification(), vibrations=TELESCOPE_VIBRATIONS,
+                                  kalman_lines=KALMAN_LINES),)
 
 
 #: The data-driven controller (:class:`aobook.controllers.DataDrivenController`), each scenario
