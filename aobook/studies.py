@@ -671,8 +671,17 @@ def reproduce(study, save=None, progress=True, command="", scenarios=None):
 
 # --- the closed-loop study ------------------------------------------------------------------
 
-#: The network inside POLC at each latency: the one-frame Mag-10, or the two-frame one.
-_CLOSED_LOOP_NETWORKS = {1: "mag10", 2: "mag10-2frame"}
+#: The networks a closed-loop scenario can run inside POLC, by predictor name and latency:
+#: the one-frame Mag-10 or the two-frame one, and the Mag-10 trained with the telescope's
+#: vibration lines (``python -m aobook train --vibrations``).
+_CLOSED_LOOP_NETWORKS = {("LSTM", 1): "mag10", ("LSTM", 2): "mag10-2frame",
+                         ("LSTM trained with vibrations", 1): "mag10-vibrations"}
+
+
+def _scenario_networks(scenario):
+    """The scenario's predictors that are networks, each with the name of its weights."""
+    return {name: _CLOSED_LOOP_NETWORKS[name, scenario.latency_frames] for name in scenario.predictors
+            if (name, scenario.latency_frames) in _CLOSED_LOOP_NETWORKS}
 
 
 @dataclass(frozen=True)
@@ -691,8 +700,9 @@ class ClosedLoopScenario:
         The true DM against the controllers' model (:class:`aobook.closed_loop.ClosedLoopAO`):
         its response (1 as calibrated), its shift along x (subapertures) and rotation (deg).
     predictors : tuple of str
-        What runs inside POLC: ``"LSTM"`` (the network of the latency,
-        ``data/weights/mag10.pt`` or ``mag10-2frame.pt``) and baselines of
+        What runs inside POLC: the networks of :data:`_CLOSED_LOOP_NETWORKS` (``"LSTM"``,
+        ``data/weights/mag10.pt`` or ``mag10-2frame.pt`` by latency; ``"LSTM trained with
+        vibrations"``, ``mag10-vibrations.pt``) and baselines of
         :data:`aobook.baselines.BASELINES`, fitted on open-loop slopes.
     n_sequences : int, optional
         Test sequences, the study's when None.
@@ -823,9 +833,9 @@ class ClosedLoopStudy:
         return out
 
     def weights_paths(self):
-        """Weights of the network of each latency that a scenario runs."""
-        names = [_CLOSED_LOOP_NETWORKS[s.latency_frames] for s in self.scenarios if "LSTM" in s.predictors]
-        return {name: DATA / "weights" / f"{name}.pt" for name in names}
+        """Weights of every network that a scenario runs."""
+        names = [weights for s in self.scenarios for weights in _scenario_networks(s).values()]
+        return {name: DATA / "weights" / f"{name}.pt" for name in dict.fromkeys(names)}
 
     def quick_run(self):
         """The book's quick mode: the named scenarios, 6 sequences, short tuning."""
@@ -848,10 +858,9 @@ def _closed_loop_entry(study, scenario, networks, progress):
                         rotation=scenario.rotation)
     profile = scenario.layer_profile(study.r0)
     data = FittingData(config, study, scenario, scenario.latency_frames, progress=progress)
-    baselines = [name for name in scenario.predictors if name != "LSTM"]
-    predictors = registry.BASELINES.fit(baselines, data)
-    if "LSTM" in scenario.predictors:
-        predictors = {"LSTM": networks[_CLOSED_LOOP_NETWORKS[scenario.latency_frames]], **predictors}
+    own = _scenario_networks(scenario)
+    baselines = [name for name in scenario.predictors if name not in own]
+    predictors = {**registry.BASELINES.fit(baselines, data), **{name: networks[w] for name, w in own.items()}}
     predictors = {name: predictors[name] for name in scenario.predictors}
     controllers, tuning = tuned_controllers(
         loop, profile, predictors, scenario.latency_frames,
@@ -864,11 +873,10 @@ def _closed_loop_entry(study, scenario, networks, progress):
                                start_frame=study.start_frame, latency_frames=scenario.latency_frames,
                                progress=progress, vibrations=scenario.vibrations)
     identities = {name: registry.BASELINES[name].identity() for name in baselines}
-    if "LSTM" in scenario.predictors:
-        identities["LSTM"] = networks[_CLOSED_LOOP_NETWORKS[scenario.latency_frames]].metadata["weights"]
+    identities.update({name: networks[w].metadata["weights"] for name, w in own.items()})
     return {"definition": scenario.definition(), **scores.summary(), "tuning": jsonable(tuning),
             "identities": jsonable(identities), "model_error": loop.model_error,
-            "fits": jsonable({name: p.metadata for name, p in predictors.items() if name != "LSTM"}),
+            "fits": jsonable({name: p.metadata for name, p in predictors.items() if name not in own}),
             "wall_time_s": round(time.perf_counter() - t0, 1)}
 
 
@@ -888,10 +896,11 @@ def _closed_loop_networks(study):
 
 def _closed_loop_identities(study, scenario):
     """What a stored closed-loop entry must have been made with to be reused."""
-    out = {name: registry.BASELINES[name].identity() for name in scenario.predictors if name != "LSTM"}
-    if "LSTM" in scenario.predictors:
-        path = DATA / "weights" / f"{_CLOSED_LOOP_NETWORKS[scenario.latency_frames]}.pt"
-        out["LSTM"] = {"path": path.relative_to(DATA.parent).as_posix(), "sha256": sha256(path)}
+    own = _scenario_networks(scenario)
+    out = {name: registry.BASELINES[name].identity() for name in scenario.predictors if name not in own}
+    for name, weights in own.items():
+        path = DATA / "weights" / f"{weights}.pt"
+        out[name] = {"path": path.relative_to(DATA.parent).as_posix(), "sha256": sha256(path)}
     return jsonable(out)
 
 
@@ -974,10 +983,11 @@ _LQG = (ClosedLoopScenario("magnitude 10, latency 1, LQG", predictors=("kalman",
 
 #: The telescope's vibration lines (:data:`aobook.telemetry.TELESCOPE_VIBRATIONS`, 15 and
 #: 45 Hz) in the closed loop: the integrator, POLC with the predictors fitted without them
-#: (LQG among them), and the data-driven controller and LQG with the lines' states
-#: (:data:`aobook.telemetry.KALMAN_LINES`) identified with them in their telemetry.
+#: (LQG among them) and with the LSTM trained with them, and the data-driven controller and
+#: LQG with the lines' states (:data:`aobook.telemetry.KALMAN_LINES`) identified with them in
+#: their telemetry.
 _VIBRATIONS = (ClosedLoopScenario("vibrations, magnitude 10, latency 1", n_sequences=200,
-                                  predictors=("LSTM",) + REFERENCE_BASELINES + ("kalman",),
+                                  predictors=("LSTM", *REFERENCE_BASELINES, "kalman", "LSTM trained with vibrations"),
                                   integrator_gains=_COARSE_INTEGRATOR_GAINS, polc_gains=_COARSE_POLC_GAINS,
                                   data_driven=Identification(), vibrations=TELESCOPE_VIBRATIONS,
                                   kalman_lines=KALMAN_LINES),)

@@ -83,6 +83,9 @@ class TelemetryScenario:
         ``{"n_lines": N, "contrasts": (...)}``, the lines looked for per mode and the
         line contrasts (:meth:`~aobook.predictors.KalmanPredictor.fit`) the tuning runs
         choose from for each ``T`` (none by default).
+    networks : tuple of str
+        Weights ``data/weights/NAME.pt`` run in this scenario beside the study's
+        networks (none by default).
     """
 
     name: str
@@ -92,6 +95,7 @@ class TelemetryScenario:
     change: str = "drift"
     vibrations: tuple = ()
     kalman_lines: dict = field(default_factory=dict)
+    networks: tuple = ()
 
     def __post_init__(self):
         if self.change not in ("drift", "step"):
@@ -116,11 +120,11 @@ class TelemetryScenario:
     def definition(self):
         """The scenario as it reads back from JSON (what a stored entry is matched on).
 
-        A scenario without vibrations or Kalman lines leaves the key out, as it was
-        defined before they existed, so that its stored entry still matches.
+        A scenario without vibrations, Kalman lines or networks of its own leaves the key
+        out, as it was defined before they existed, so that its stored entry still matches.
         """
         out = jsonable(dataclasses.asdict(self))
-        for key in ("vibrations", "kalman_lines"):
+        for key in ("vibrations", "kalman_lines", "networks"):
             if not out[key]:
                 out.pop(key)
         return out
@@ -240,9 +244,10 @@ class TelemetryStudy:
         """``data/results/telemetry.json``."""
         return DATA / "results" / f"{self.name}.json"
 
-    def weights_paths(self):
-        """Weights file of each network: ``data/weights/NAME.pt``."""
-        return {name: DATA / "weights" / f"{name}.pt" for name in self.networks}
+    def weights_paths(self, scenario=None):
+        """Weights file of each network: ``data/weights/NAME.pt``; with a scenario, its own networks too."""
+        names = self.networks + (() if scenario is None else tuple(scenario.networks))
+        return {name: DATA / "weights" / f"{name}.pt" for name in dict.fromkeys(names)}
 
     def to_dict(self):
         """The definition as it reads back from JSON."""
@@ -283,13 +288,15 @@ KALMAN_LINES = {"n_lines": 2, "contrasts": (4.0, 10.0, 30.0)}
 
 #: The telemetry study: at magnitudes 10 and 6 at the paper's 15 m/s, a wind that drifts
 #: in speed and direction over the minute, one whose speed steps half-way through it (both
-#: within the networks' training range of 10-15 m/s), and a telescope that shakes.
+#: within the networks' training range of 10-15 m/s), and a telescope that shakes (with the
+#: Mag-10 network trained with its lines beside the shipped one).
 TELEMETRY = TelemetryStudy(scenarios=(
     TelemetryScenario("15 m/s, magnitude 10"),
     TelemetryScenario("15 m/s, magnitude 6", magnitude=6.0),
     TelemetryScenario("drift, magnitude 10", wind_speed=(10.0, 15.0), wind_direction=(0.0, 30.0)),
     TelemetryScenario("step, magnitude 10", wind_speed=(10.0, 15.0), change="step"),
-    TelemetryScenario("vibrations, magnitude 10", vibrations=TELESCOPE_VIBRATIONS, kalman_lines=KALMAN_LINES)),
+    TelemetryScenario("vibrations, magnitude 10", vibrations=TELESCOPE_VIBRATIONS, kalman_lines=KALMAN_LINES,
+                      networks=("mag10-vibrations",))),
     quick={"scenarios": ("15 m/s, magnitude 10",)})
 
 
@@ -332,7 +339,7 @@ def _tuned_lines(tune, n_fit, noise, basis, latency, start, n_lines, contrasts):
     Returns
     -------
     table : list of dict
-        ``line_contrast``, ``mse`` (arcsec^2) and the lines found per run.
+        ``line_contrast``, ``mse`` (arcsec^2) and the number of lines found per tuning run.
     chosen : float
         The best contrast.
     """
@@ -378,8 +385,9 @@ def _identity(name, path):
     return {"path": f"data/weights/{path.name}", "sha256": sha256(path)}
 
 
-def _identities(study):
-    return {name: _identity(name, path) for name, path in study.weights_paths().items()}
+def _identities(study, scenario):
+    """The weights a scenario's stored entry must have been made with: the study's networks and its own."""
+    return {name: _identity(name, path) for name, path in study.weights_paths(scenario).items()}
 
 
 def _entry(study, index, scenario, networks, progress):
@@ -540,16 +548,16 @@ def reproduce_telemetry(study, save=None, progress=True, command="python -m aobo
         raise ValueError(f"scenarios = {list(scenarios or [])!r}: give names of the telemetry study's scenarios: "
                          + ", ".join(repr(n) for n in names))
     store = _store(study, save)
-    identities = _identities(study)
-    networks = {name: StreamingLSTM(load_predictor(path, expected={"latency_frames": study.latency_frames})[0])
-                for name, path in study.weights_paths().items()}
     record = store.load()
     for index, scenario in enumerate(study.scenarios):
         if scenarios is not None and scenario.name not in scenarios:
             continue
+        identities = _identities(study, scenario)
         stored = store.entries().get(scenario.name)
         if stored and stored.get("definition") == scenario.definition() and stored.get("identities") == identities:
             continue
+        networks = {name: StreamingLSTM(load_predictor(path, expected={"latency_frames": study.latency_frames})[0])
+                    for name, path in study.weights_paths(scenario).items()}
         entry = {**_entry(study, index, scenario, networks, progress), "identities": identities}
 
         def change(current, name=scenario.name, entry=entry):
@@ -567,11 +575,11 @@ def load_telemetry(study=TELEMETRY, path=None):
     record = _store(study, path).load()
     if record is None:
         return None
-    try:
-        identities = _identities(study)
-    except ValueError:
-        return None
     for scenario in study.scenarios:
+        try:
+            identities = _identities(study, scenario)
+        except ValueError:
+            return None
         stored = record["scenarios"].get(scenario.name)
         if not stored or stored.get("definition") != scenario.definition() or stored.get("identities") != identities:
             return None

@@ -82,3 +82,16 @@ def test_a_scenario_with_kalman_lines_adds_them_tuned_on_the_tuning_run(tmp_path
     assert "kalman_lines" not in TelemetryScenario("still").definition()
     with pytest.raises(ValueError, match="kalman_lines"):
         TelemetryScenario("bad", kalman_lines={"n_lines": 0, "contrasts": (4.0,)})
+
+
+def test_a_scenario_runs_its_own_networks_beside_the_studys(tmp_path, monkeypatch):
+    """A network named by one scenario only is run and recorded there, and its weights are part of that
+    scenario's identity, not of the others'."""
+    monkeypatch.setenv("AOBOOK_CACHE", str(tmp_path / "cache"))
+    own = TelemetryScenario("own network", networks=("mag10",))
+    study = _tiny(scenarios=(own, TelemetryScenario("15 m/s, magnitude 10")), networks=())
+    record = reproduce_telemetry(study, save=tmp_path / "t.json", progress=False, scenarios=["own network"])
+    entry = record["scenarios"]["own network"]
+    assert "mag10" in entry["loops"] and set(entry["identities"]) == {"mag10"}
+    assert study.weights_paths() == {} and set(study.weights_paths(own)) == {"mag10"}
+    assert own.definition()["networks"] == ["mag10"] and "networks" not in study.scenarios[1].definition()
