@@ -506,7 +506,7 @@ def tuned_controllers(loop, profile, predictors=None, latency_frames=1, integrat
                          "the loop's telemetry")
     if identification is not None:
         telemetry = take_telemetry(loop, profile, latency_frames, tuning["integrator"]["gain"], identification,
-                                   n_frames, progress, vibrations)
+                                   n_frames, progress, vibrations, start_frame)
         identified = identify(loop, profile, latency_frames, tuning["integrator"]["gain"], identification, n_frames,
                               progress, vibrations, start_frame, telemetry=telemetry)
         best, scan = tune_gain(identified.with_gain, loop, profile, polc_gains, n_sequences, n_frames, seed=seed,
@@ -555,7 +555,7 @@ class Identification:
 
 
 def take_telemetry(loop, profile, latency_frames, integrator_gain, identification=Identification(), n_frames=100,
-                   progress=False, vibrations=()):
+                   progress=False, vibrations=(), start_frame=30):
     """Telemetry of the integrator with a probe in its commands (:func:`run_closed_loop`, slopes kept).
 
     Parameters
@@ -573,12 +573,17 @@ def take_telemetry(loop, profile, latency_frames, integrator_gain, identificatio
     progress : bool
     vibrations : sequence of aobook.long_runs.Vibration
         The telescope's vibrations, in the telemetry as on the night.
+    start_frame : int
+        The first frame of the means taken of the telemetry: a protocol that leaves no
+        frame after it is refused before any is simulated.
 
     Returns
     -------
     ClosedLoopResult
         Under ``"integrator"``, ``"integrator commands"`` and ``"integrator probe"``.
     """
+    check_protocol(identification.n_sequences, n_frames, start_frame, latency_frames,
+                   names={"n_sequences": "identification.n_sequences"})
     integrator = {"integrator": Integrator(loop.control, integrator_gain, latency_frames)}
     return run_closed_loop(loop, profile, integrator, identification.n_sequences, n_frames,
                            seed=identification.seed, latency_frames=latency_frames, progress=progress,
@@ -620,7 +625,7 @@ def identify(loop, profile, latency_frames, integrator_gain, identification=Iden
                    names={"n_sequences": "identification.n_sequences"})
     if telemetry is None:
         telemetry = take_telemetry(loop, profile, latency_frames, integrator_gain, identification, n_frames,
-                                   progress, vibrations)
+                                   progress, vibrations, start_frame)
     controller = DataDrivenController.fit(loop.control, telemetry.slopes["integrator"],
                                           telemetry.slopes["integrator commands"],
                                           telemetry.slopes["integrator probe"], latency_frames,

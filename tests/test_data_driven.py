@@ -167,3 +167,17 @@ def test_the_kalman_predictor_with_lines_is_identified_on_the_loops_own_telemetr
         assert min(abs(f - line.frequency_hz) for f in found_hz) < 1.5, (line, found_hz)
     with pytest.raises(ValueError, match="contrasts"):
         telemetry_kalman(loop, telemetry, profile, 1, n_lines=2, contrasts=())
+
+
+@pytest.mark.parametrize("changes, name", [({"n_sequences": 0}, "identification.n_sequences"),
+                                           ({"n_frames": 20}, "start_frame")])
+def test_telemetry_that_would_leave_an_empty_mean_is_refused_before_it_is_taken(changes, name):
+    from aobook.atmosphere import single_layer
+    from aobook.closed_loop import ClosedLoopAO, Identification, take_telemetry
+    from aobook.config import SystemConfig
+
+    loop = ClosedLoopAO(SystemConfig(magnitude=10.0))
+    identification = Identification(n_sequences=changes.get("n_sequences", 4))
+    with pytest.raises(ValueError, match=name):
+        take_telemetry(loop, single_layer(), 1, 1.1, identification, n_frames=changes.get("n_frames", 60),
+                       start_frame=30)
