@@ -507,8 +507,8 @@ def tuned_controllers(loop, profile, predictors=None, latency_frames=1, integrat
     if identification is not None:
         telemetry = take_telemetry(loop, profile, latency_frames, tuning["integrator"]["gain"], identification,
                                    n_frames, progress, vibrations, start_frame)
-        identified = identify(loop, profile, latency_frames, tuning["integrator"]["gain"], identification, n_frames,
-                              progress, vibrations, start_frame, telemetry=telemetry)
+        identified = identify(loop, telemetry, latency_frames, tuning["integrator"]["gain"], identification,
+                              start_frame)
         best, scan = tune_gain(identified.with_gain, loop, profile, polc_gains, n_sequences, n_frames, seed=seed,
                                start_frame=start_frame, latency_frames=latency_frames, progress=progress,
                                vibrations=vibrations)
@@ -528,7 +528,7 @@ def tuned_controllers(loop, profile, predictors=None, latency_frames=1, integrat
 
 @dataclass(frozen=True)
 class Identification:
-    """How :func:`identify` takes telemetry and fits the data-driven controller.
+    """How :func:`take_telemetry` takes telemetry and :func:`identify` fits the data-driven controller on it.
 
     Parameters
     ----------
@@ -590,29 +590,21 @@ def take_telemetry(loop, profile, latency_frames, integrator_gain, identificatio
                            keep_slopes=True, probe_rms=identification.probe_rms, vibrations=vibrations)
 
 
-def identify(loop, profile, latency_frames, integrator_gain, identification=Identification(), n_frames=100,
-             progress=False, vibrations=(), start_frame=30, telemetry=None):
-    """Telemetry of the integrator with a probe in its commands, and the data-driven controller fitted on it.
+def identify(loop, telemetry, latency_frames, integrator_gain, identification=Identification(), start_frame=30):
+    """The data-driven controller fitted on the probed integrator's telemetry.
 
     Parameters
     ----------
     loop : ClosedLoopAO
-        The loop as it is, model error included: the telemetry is the night's own.
-    profile : aobook.atmosphere.LayerProfile
+    telemetry : ClosedLoopResult
+        From :func:`take_telemetry` with these ``latency_frames``, ``integrator_gain`` and
+        ``identification``.
     latency_frames : int
     integrator_gain : float
-        The gain of the integrator that runs while the telemetry is taken.
+        The gain of the integrator that ran while the telemetry was taken.
     identification : Identification
-    n_frames : int
-        Frames of each telemetry sequence.
-    progress : bool
-    vibrations : sequence of aobook.long_runs.Vibration
-        The telescope's vibrations, in the telemetry as on the night.
     start_frame : int
         The first frame of ``telemetry_wfe_nm``.
-    telemetry : ClosedLoopResult, optional
-        The telemetry :func:`take_telemetry` took with these arguments, if it has
-        already been taken.
 
     Returns
     -------
@@ -621,17 +613,14 @@ def identify(loop, profile, latency_frames, integrator_gain, identification=Iden
         integrator from ``start_frame`` on (what taking the telemetry costs), and the
         identification's parameters.
     """
-    check_protocol(identification.n_sequences, n_frames, start_frame, latency_frames,
-                   names={"n_sequences": "identification.n_sequences"})
-    if telemetry is None:
-        telemetry = take_telemetry(loop, profile, latency_frames, integrator_gain, identification, n_frames,
-                                   progress, vibrations, start_frame)
+    wfe = telemetry.wfe["integrator"]
+    check_protocol(wfe.shape[0], wfe.shape[1], start_frame, latency_frames)
     controller = DataDrivenController.fit(loop.control, telemetry.slopes["integrator"],
                                           telemetry.slopes["integrator commands"],
                                           telemetry.slopes["integrator probe"], latency_frames,
                                           n_history=identification.n_history, ridge=identification.ridge)
     controller.identification.update({
-        "telemetry_wfe_nm": float(np.mean(telemetry.wfe["integrator"][:, start_frame:])),
+        "telemetry_wfe_nm": float(np.mean(wfe[:, start_frame:])),
         "integrator_gain": float(integrator_gain),
         **{f"identification_{key}": value for key, value in dataclasses.asdict(identification).items()}})
     return controller

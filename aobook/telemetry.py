@@ -330,6 +330,22 @@ def _fitted_on_first(slopes, n_frames, histories, ridges, latency):
     return out
 
 
+def _kalman_per_run(runs, n_fit, noise, basis, latency, **lines):
+    """Each run's Kalman filter, fitted on its first ``n_fit`` frames, and its predictions over the whole run.
+
+    ``lines`` goes to :meth:`~aobook.predictors.KalmanPredictor.fit` (``n_lines``,
+    ``line_contrast``).
+
+    Returns
+    -------
+    models : list of aobook.predictors.KalmanPredictor
+    predictions : numpy.ndarray, the shape of ``runs``
+    """
+    models = [KalmanPredictor.fit(run[None, :n_fit], noise, latency_frames=latency, remove_mean=False, modes=basis,
+                                  **lines) for run in runs]
+    return models, np.concatenate([predict_sequences(k, run[None]) for k, run in zip(models, runs)])
+
+
 def _tuned_lines(tune, n_fit, noise, basis, latency, start, n_lines, contrasts):
     """The line contrast of the Kalman filter with lines that predicts the tuning runs best.
 
@@ -345,9 +361,8 @@ def _tuned_lines(tune, n_fit, noise, basis, latency, start, n_lines, contrasts):
     """
     table = []
     for contrast in contrasts:
-        models = [KalmanPredictor.fit(run[None, :n_fit], noise, latency_frames=latency, remove_mean=False,
-                                      modes=basis, n_lines=n_lines, line_contrast=contrast) for run in tune]
-        prediction = np.concatenate([predict_sequences(k, run[None]) for k, run in zip(models, tune)])
+        models, prediction = _kalman_per_run(tune, n_fit, noise, basis, latency, n_lines=n_lines,
+                                             line_contrast=contrast)
         table.append({"line_contrast": contrast, "mse": _score_window_mse(prediction, tune, start),
                       "n_lines_found": [len(k.metadata["lines"]) for k in models]})
     return table, min(table, key=lambda row: row["mse"])["line_contrast"]
@@ -442,19 +457,15 @@ def _entry(study, index, scenario, networks, progress):
         fits[name] = {"n_history": best["n_history"], "ridge": best["ridge"], "fit_frames": n_fit}
         flop[name] = LinearPredictor(chosen[0], best["n_history"], L).flop_per_frame()
         name = f"Kalman {seconds:g} s"
-        kalman = [KalmanPredictor.fit(run[None, :n_fit], noise, latency_frames=L, remove_mean=False, modes=basis)
-                  for run in slopes]
-        applied[name] = np.concatenate([predict_sequences(k, run[None]) for k, run in zip(kalman, slopes)])
+        kalman, applied[name] = _kalman_per_run(slopes, n_fit, noise, basis, L)
         fits[name] = {"fit_frames": n_fit, **{key: [k.metadata[key] for k in kalman]
                                               for key in ("n_modes_without_turbulence", "n_modes_projected")}}
         flop[name] = int(kalman[0].flop_per_frame())
         if scenario.kalman_lines:
             name = f"Kalman + lines {seconds:g} s"
             selection[name], chosen = _tuned_lines(tune, n_fit, noise, basis, L, start, **scenario.kalman_lines)
-            resonant = [KalmanPredictor.fit(run[None, :n_fit], noise, latency_frames=L, remove_mean=False,
-                                            modes=basis, n_lines=scenario.kalman_lines["n_lines"],
-                                            line_contrast=chosen) for run in slopes]
-            applied[name] = np.concatenate([predict_sequences(k, run[None]) for k, run in zip(resonant, slopes)])
+            resonant, applied[name] = _kalman_per_run(slopes, n_fit, noise, basis, L,
+                                                      n_lines=scenario.kalman_lines["n_lines"], line_contrast=chosen)
             fits[name] = {"fit_frames": n_fit, "line_contrast": chosen,
                           "lines": [[{key: round(line[key], 6) for key in ("mode", "frequency", "variance", "radius")}
                                      for line in k.metadata["lines"]] for k in resonant]}

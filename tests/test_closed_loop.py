@@ -331,11 +331,10 @@ def test_vibration_lines_in_the_closed_loop_cost_what_theory_says(loop):
 
 def test_a_closed_loop_scenario_names_its_networks_by_predictor_and_latency():
     """"LSTM" is the network of the scenario's latency and "LSTM trained with vibrations" the one
-    trained with the telescope's lines; the study's weights are those its scenarios name, once each."""
+    trained with the telescope's lines; the study's weights are exactly those its scenarios name."""
     from aobook.studies import CLOSED_LOOP, ClosedLoopScenario, _scenario_networks
 
     assert _scenario_networks(ClosedLoopScenario("a", latency_frames=2)) == {"LSTM": "mag10-2frame"}
     shaking = ClosedLoopScenario("b", predictors=("LSTM", "LSTM trained with vibrations", "kalman"))
     assert _scenario_networks(shaking) == {"LSTM": "mag10", "LSTM trained with vibrations": "mag10-vibrations"}
-    names = list(CLOSED_LOOP.weights_paths())
-    assert len(names) == len(set(names)) and {"mag10", "mag10-2frame"} <= set(names)
+    assert set(CLOSED_LOOP.weights_paths()) == {"mag10", "mag10-2frame", "mag10-vibrations"}

@@ -125,12 +125,14 @@ def test_identified_on_the_ao_loop_it_beats_the_integrator():
     more than two standard errors on unseen sequences.
     """
     from aobook.atmosphere import single_layer
-    from aobook.closed_loop import ClosedLoopAO, Identification, identify, score_controllers
+    from aobook.closed_loop import ClosedLoopAO, Identification, identify, score_controllers, take_telemetry
     from aobook.config import SystemConfig
 
     loop = ClosedLoopAO(SystemConfig(magnitude=10.0))
     profile = single_layer(wind_speed=15.0)
-    controller = identify(loop, profile, 1, 1.1, Identification(n_sequences=100, n_history=3), n_frames=60)
+    identification = Identification(n_sequences=100, n_history=3)
+    telemetry = take_telemetry(loop, profile, 1, 1.1, identification, n_frames=60)
+    controller = identify(loop, telemetry, 1, 1.1, identification)
     assert 0.9 < controller.metadata["dm_response"] < 1.3
     scores = score_controllers(loop, profile, {"integrator": Integrator(loop.control, 1.1, 1),
                                                "data-driven": controller.with_gain(0.8)},
