@@ -126,6 +126,8 @@ def _train(args):
     regime = TrainingRegime.preset(args.regime)
     overrides = {key: getattr(args, key) for key in ("epochs", "batch_size", "loss_on", "lr_patience")
                  if getattr(args, key) is not None}
+    if args.relative_loss:
+        overrides["relative_loss"] = True
     if overrides:
         regime = TrainingRegime(**{**regime.to_dict(), **overrides})
     slopes = generate_slopes(config, spec, device=args.device)
@@ -465,6 +467,8 @@ def _build_parser(argv=()):
     tr.add_argument("--vibrations", action="store_true",
                     help="add the telescope's tip-tilt lines of the telemetry and closed-loop studies to every "
                          "sequence (15 Hz, 10 mas along x; 45 Hz, 5 mas along y)")
+    tr.add_argument("--relative-loss", action="store_true",
+                    help="weigh each sequence's error by its own persistence error (TrainingRegime.relative_loss)")
     tr.add_argument("--hidden", type=int, nargs="+", default=[247, 226], help="LSTM sizes (247 226)")
     tr.add_argument("--latency", type=int, default=1, help="frames predicted ahead: 1 or 2 (1)")
     tr.add_argument("--seed", type=int, default=1, help="seed of the data and the training (1)")

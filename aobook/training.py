@@ -98,6 +98,13 @@ class TrainingRegime:
         First time step of the wind loss (the state needs a few frames to see the wind).
     wind_scale : float
         Wind speed (m/s) that maps to 1 in the head's target.
+    relative_loss : bool
+        Divide each sequence's squared prediction error by the mean squared change of its
+        input slopes from one frame to the next (the error of predicting no change, noise
+        included), so that every sequence counts by its error relative to persistence.
+        Without it the sequences with the largest errors (faint stars, bad seeing, fast
+        winds) dominate a training set that mixes conditions. The validation MSE the
+        schedule reads is the plain one either way.
     """
 
     name: str = "paper"
@@ -116,6 +123,7 @@ class TrainingRegime:
     wind_weight: float = 0.0
     wind_start_frame: int = 5
     wind_scale: float = 15.0
+    relative_loss: bool = False
 
     def __post_init__(self):
         for key in ("epochs", "batch_size", "lr_patience"):
@@ -188,8 +196,12 @@ class TrainingRegime:
         return presets[name]()
 
     def to_dict(self):
-        """All fields as a JSON-serialisable dictionary."""
-        return dataclasses.asdict(self)
+        """All fields as a JSON-serialisable dictionary, without ``relative_loss`` when it is off.
+
+        The regimes defined before that field existed thus keep their records and checkpoints.
+        """
+        return {key: value for key, value in dataclasses.asdict(self).items()
+                if not (key == "relative_loss" and not value)}
 
 
 class PlateauSchedule:
@@ -454,7 +466,14 @@ def _batch_loss(model, head, regime, x, y, winds, dropout_rng):
         error = out[:, -1] - _last_targets(y)
     if regime.normalise:
         error = error / model.output_scale
-    loss = torch.mean(error**2)
+    if regime.relative_loss:
+        change = x[:, 1:] - x[:, :-1]                     # the error of predicting no change
+        if regime.normalise:
+            change = change / model.output_scale
+        persistence = torch.mean(change**2, dim=(1, 2))   # per sequence, in the error's units
+        loss = torch.mean(torch.mean(error**2, dim=tuple(range(1, error.dim()))) / persistence)
+    else:
+        loss = torch.mean(error**2)
     if head is not None:
         wind_error = head(features[:, regime.wind_start_frame:]) - winds
         loss = loss + regime.wind_weight * torch.mean(wind_error**2)

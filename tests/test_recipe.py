@@ -110,6 +110,33 @@ def test_wind_regime_refuses_what_it_cannot_train():
         TrainingRegime(wind_weight=-1.0)
 
 
+def test_relative_loss_counts_every_sequence_by_its_error_against_persistence():
+    from aobook.training import _batch_loss
+
+    model = scaled_model()
+    with torch.no_grad():                     # the change output at zero: the network predicts persistence
+        model.fc.weight.zero_()
+        model.fc.bias.zero_()
+    rng = np.random.default_rng(0)
+    x = torch.as_tensor(np.cumsum(rng.standard_normal((3, 40, 8)), axis=1))   # random walks
+    y = x[:, -1] + torch.as_tensor(rng.standard_normal((3, 8)))
+    regime = dataclasses.replace(TrainingRegime.wind(), wind_weight=0.0, loss_start_frame=0, relative_loss=True)
+    plain = dataclasses.replace(regime, relative_loss=False)
+    loud = x.clone(), y.clone()
+    loud[0][0] *= 100.0
+    loud[1][0] *= 100.0
+
+    def loss(r, inputs, targets):
+        return _batch_loss(model, None, r, inputs, targets, None, None).item()
+
+    # persistence scores 1 on every sequence, whatever its amplitude; the plain MSE is the loud one's
+    assert loss(regime, x, y) == pytest.approx(1.0, rel=0.1)
+    assert loss(regime, *loud) == pytest.approx(loss(regime, x, y), rel=1e-12)
+    assert loss(plain, *loud) > 1e3 * loss(plain, x, y)
+    assert "relative_loss" not in TrainingRegime.wind().to_dict()      # the records of older regimes are kept
+    assert regime.to_dict()["relative_loss"] is True
+
+
 def test_auxiliary_head_learns_the_wind_and_is_not_part_of_the_predictor(tmp_path):
     inputs, targets, winds = blown()
     regime = dataclasses.replace(TrainingRegime.wind(), epochs=10, batch_size=16, learning_rate=1e-2,
