@@ -122,7 +122,9 @@ def _train(args):
               for name in ("r0_range", "magnitude_range", "boiling_range")}
     vibrations = TELESCOPE_VIBRATIONS if args.vibrations else ()
     spec = TrainingSetSpec(n_sequences=args.sequences, seed=args.seed,
-                           wind_speed_range=tuple(args.wind_speed_range), vibrations=vibrations, **ranges)
+                           wind_speed_range=tuple(args.wind_speed_range), vibrations=vibrations, **ranges,
+                           layers_range=None if args.layers_range is None else tuple(args.layers_range),
+                           one_direction_share=args.one_direction_share, speed_change_share=args.speed_change_share)
     regime = TrainingRegime.preset(args.regime)
     overrides = {key: getattr(args, key) for key in ("epochs", "batch_size", "loss_on", "lr_patience")
                  if getattr(args, key) is not None}
@@ -464,6 +466,12 @@ def _build_parser(argv=()):
                     help="draw each chunk's guide-star magnitude in this range (default: --magnitude for all)")
     tr.add_argument("--boiling-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
                     help="draw each chunk's boiling rate per frame in this range, 1 = frozen (default: frozen)")
+    tr.add_argument("--layers-range", type=int, nargs=2, default=None, metavar=("LO", "HI"),
+                    help="draw each chunk's number of layers in this range, each layer with its own wind (one)")
+    tr.add_argument("--one-direction-share", type=float, default=0.0,
+                    help="fraction of the several-layer chunks whose layers share one direction (0)")
+    tr.add_argument("--speed-change-share", type=float, default=0.0,
+                    help="fraction of the chunks whose wind speed changes once within each sequence (0)")
     tr.add_argument("--vibrations", action="store_true",
                     help="add the telescope's tip-tilt lines of the telemetry and closed-loop studies to every "
                          "sequence (15 Hz, 10 mas along x; 45 Hz, 5 mas along y)")

@@ -9,7 +9,9 @@ target s30 for two-frame prediction.
 
 A wider set for a network that meets more than the paper's conditions draws, chunk by
 chunk of sequences, the Fried parameter, the guide-star magnitude and the boiling rate
-from ranges (``TrainingSetSpec.r0_range``, ``magnitude_range``, ``boiling_range``).
+from ranges (``TrainingSetSpec.r0_range``, ``magnitude_range``, ``boiling_range``), and
+can hold several layers with their own winds and winds that change speed within a
+sequence (``layers_range``, ``one_direction_share``, ``speed_change_share``).
 
 Generation streams in chunks through :func:`aobook.loop.simulate_chunk`, the same code
 path as the evaluation loops, and caches each chunk atomically in a folder outside git
@@ -28,7 +30,7 @@ import numpy as np
 from filelock import FileLock
 from tqdm import tqdm
 
-from aobook.atmosphere import single_layer
+from aobook.atmosphere import LayerProfile, single_layer
 from aobook.config import check_range, config_hash
 from aobook.loop import simulate_chunk
 from aobook.provenance import atomic_write, write_json
@@ -82,6 +84,17 @@ class TrainingSetSpec:
     vibrations : tuple of aobook.long_runs.Vibration
         The telescope's tip-tilt lines in every sequence, each with its own phase and
         frequency wander (:func:`aobook.loop.simulate_chunk`); none by default.
+    layers_range : tuple of int, optional
+        Draw each chunk's number of frozen-flow (or boiling) layers uniformly among these
+        integers (low, high), their Cn2 fractions from a flat Dirichlet distribution, and
+        every layer's wind speed and direction per sequence from the ranges; the first
+        layer keeps the sequence's own draw. None: one layer.
+    one_direction_share : float
+        Fraction of the chunks with more than one layer whose layers all move along the
+        first layer's direction, at their own speeds (0).
+    speed_change_share : float
+        Fraction of the chunks whose sequences change every layer's wind speed once, at a
+        frame drawn per sequence, to a new speed drawn from ``wind_speed_range`` (0).
     """
 
     n_sequences: int = 100_000
@@ -96,6 +109,9 @@ class TrainingSetSpec:
     magnitude_range: tuple | None = None
     boiling_range: tuple | None = None
     vibrations: tuple = ()
+    layers_range: tuple | None = None
+    one_direction_share: float = 0.0
+    speed_change_share: float = 0.0
 
     def __post_init__(self):
         for name in ("n_sequences", "n_frames", "chunk_sequences"):
@@ -123,15 +139,32 @@ class TrainingSetSpec:
             check_range(f"{name}[0]", lo, low, high, low_inclusive=name == "magnitude_range", unit=unit)
             check_range(f"{name}[1]", hi, lo, high, unit=unit)
             object.__setattr__(self, name, (lo, hi))
+        if self.layers_range is not None:
+            if len(self.layers_range) != 2 or any(isinstance(v, bool) or int(v) != v for v in self.layers_range):
+                raise ValueError(f"layers_range = {self.layers_range!r} must be a pair of integers (low, high)")
+            lo, hi = (int(v) for v in self.layers_range)
+            check_range("layers_range[0]", lo, 1, 100)
+            check_range("layers_range[1]", hi, lo, 100)
+            object.__setattr__(self, "layers_range", (lo, hi))
+        for name in ("one_direction_share", "speed_change_share"):
+            check_range(name, getattr(self, name), 0.0, 1.0)
+        if self.one_direction_share and self.layers_range is None:
+            raise ValueError(f"one_direction_share = {self.one_direction_share} needs layers_range (several layers)")
+
+    @property
+    def varies_flow(self):
+        """Whether the set has several layers or changing winds (per-frame wind labels)."""
+        return self.layers_range is not None or self.speed_change_share > 0.0
 
     def to_dict(self):
-        """The fields as a dictionary, without the ranges left at None nor an empty ``vibrations``.
+        """The fields as a dictionary, without those left at their defaults that older sets lacked.
 
-        The sets defined before these fields existed thus keep their cache keys and records.
+        The ranges at None, an empty ``vibrations`` and zero shares are left out, so that the
+        sets defined before these fields existed keep their cache keys and records.
         """
         return {key: value for key, value in asdict(self).items()
-                if not (key in ("r0_range", "magnitude_range", "boiling_range") and value is None)
-                and not (key == "vibrations" and not value)}
+                if not (key in ("r0_range", "magnitude_range", "boiling_range", "layers_range") and value is None)
+                and not (key in ("vibrations", "one_direction_share", "speed_change_share") and not value)}
 
 
 def cache_dir():
@@ -167,6 +200,49 @@ def _draw_conditions(spec):
 
     return list(zip(draw(spec.r0_range, spec.r0), draw(spec.magnitude_range, None),
                     draw(spec.boiling_range, None)))
+
+
+def _draw_flows(spec):
+    """Each chunk's layers and every sequence's per-frame winds, one list entry per chunk.
+
+    Each entry is ``(fractions, speeds, directions)``: the Cn2 fractions ``(n_layers,)`` and
+    the wind speed (m/s) and direction (deg) ``(n_chunk, n_frames, n_layers)``, the value at
+    frame t moving the layers from t to t+1. The first layer's wind is the sequence's draw
+    of :func:`_draw_winds` (so a one-layer set without speed changes is the set it was);
+    everything else comes from a stream of its own.
+    """
+    speeds, directions = _draw_winds(spec)
+    n_chunks = -(-spec.n_sequences // spec.chunk_sequences)
+    rng = np.random.default_rng(np.random.SeedSequence(spec.seed).spawn(n_chunks + 3)[-1])
+    low, high = spec.layers_range or (1, 1)
+    flows = []
+    for c in range(n_chunks):
+        lo, hi = c * spec.chunk_sequences, min((c + 1) * spec.chunk_sequences, spec.n_sequences)
+        n, n_layers = hi - lo, int(rng.integers(low, high + 1))
+        fractions = rng.dirichlet(np.ones(n_layers)) if n_layers > 1 else np.ones(1)
+        one_direction = rng.uniform() < spec.one_direction_share if n_layers > 1 else False
+        changes = rng.uniform() < spec.speed_change_share
+        v = np.concatenate([speeds[lo:hi, None], rng.uniform(*spec.wind_speed_range, (n, n_layers - 1))], axis=1)
+        d = np.concatenate([directions[lo:hi, None], rng.uniform(*spec.wind_direction_range, (n, n_layers - 1))],
+                           axis=1)
+        if one_direction:
+            d[:] = d[:, :1]
+        v = np.repeat(v[:, None], spec.n_frames, axis=1)
+        if changes:
+            frame = rng.integers(1, spec.n_frames, n)
+            after = np.arange(spec.n_frames)[None, :, None] >= frame[:, None, None]
+            v = np.where(after, rng.uniform(*spec.wind_speed_range, (n, 1, n_layers)), v)
+        flows.append((fractions, v, np.repeat(d[:, None], spec.n_frames, axis=1)))
+    return flows
+
+
+def _chunk_profile(spec, r0, boiling, fractions):
+    """The layer profile of one chunk (its winds are given per sequence and frame)."""
+    if len(fractions) == 1:
+        return single_layer(r0, spec.L0, boiling=boiling)
+    n = len(fractions)
+    return LayerProfile(r0, spec.L0, tuple(fractions / fractions.sum()), (0.0,) * n, (0.0,) * n, (0.0,) * n,
+                        boiling=boiling)
 
 
 def training_conditions(spec):
@@ -205,12 +281,24 @@ def training_winds(spec, augment=True):
     Returns
     -------
     numpy.ndarray, shape (n_sequences, 2) or (2 n_sequences, 2), float32
-        ``(v_x, v_y) = v (cos theta, sin theta)`` in m/s, theta the wind direction.
+        ``(v_x, v_y) = v (cos theta, sin theta)`` in m/s, theta the wind direction. A set
+        whose flow varies (``spec.varies_flow``: several layers, or speeds that change)
+        has the wind of every frame instead, shape ``(n_sequences, n_frames, 2)`` (doubled
+        with ``augment``): the Cn2-weighted mean of its layers' wind vectors, the value at
+        frame t moving the screens from t to t+1 (for a reversed copy, from t+1 to t
+        reversed; its last frame repeats its first, which no input frame uses).
     """
-    speeds, directions = _draw_winds(spec)
-    theta = np.deg2rad(directions)
-    winds = np.stack([speeds * np.cos(theta), speeds * np.sin(theta)], axis=-1).astype(np.float32)
-    return np.concatenate([winds, -winds]) if augment else winds
+    if not spec.varies_flow:
+        speeds, directions = _draw_winds(spec)
+        theta = np.deg2rad(directions)
+        winds = np.stack([speeds * np.cos(theta), speeds * np.sin(theta)], axis=-1).astype(np.float32)
+        return np.concatenate([winds, -winds]) if augment else winds
+    winds = np.concatenate([np.stack([np.sum(f * v * np.cos(np.deg2rad(d)), axis=-1),
+                                      np.sum(f * v * np.sin(np.deg2rad(d)), axis=-1)], axis=-1)
+                            for f, v, d in _draw_flows(spec)])[:spec.n_sequences].astype(np.float32)
+    if not augment:
+        return winds
+    return np.concatenate([winds, -np.concatenate([winds[:, -2::-1], winds[:, :1]], axis=1)])
 
 
 def generate_slopes(config, spec=TrainingSetSpec(), cache=True, progress=True, device="cpu"):
@@ -268,6 +356,7 @@ def _generate_slopes(config, spec, key, folder, progress, device):
         out = np.empty((spec.n_sequences, spec.n_frames, wfs.n_slopes), np.float32)
     speeds, directions = _draw_winds(spec)
     conditions = _draw_conditions(spec)
+    flows = _draw_flows(spec) if spec.varies_flow else None
     start = time.perf_counter()
     bar = tqdm(total=spec.n_sequences, desc="training slopes", unit="seq", disable=not progress)
     for c, child in enumerate(children):
@@ -277,9 +366,14 @@ def _generate_slopes(config, spec, key, folder, progress, device):
         if chunk is None:
             r0, magnitude, boiling = conditions[c]
             sensor = wfs if magnitude is None else ShackHartmann(config.replace(magnitude=magnitude), device=device)
-            _, chunk = simulate_chunk(sensor, single_layer(r0, spec.L0, boiling=boiling), hi - lo, spec.n_frames,
-                                      child, wind_speed=speeds[lo:hi], wind_direction=directions[lo:hi],
-                                      vibrations=spec.vibrations)
+            if flows is None:
+                profile, wind_speed, wind_direction = single_layer(r0, spec.L0, boiling=boiling), \
+                    speeds[lo:hi], directions[lo:hi]
+            else:
+                fractions, wind_speed, wind_direction = flows[c]
+                profile = _chunk_profile(spec, r0, boiling, fractions)
+            _, chunk = simulate_chunk(sensor, profile, hi - lo, spec.n_frames, child, wind_speed=wind_speed,
+                                      wind_direction=wind_direction, vibrations=spec.vibrations)
             if folder:
                 atomic_write(folder / f"chunk-{c:06d}.npy", lambda tmp, chunk=chunk: _save_npy(tmp, chunk))
         if out is not None:

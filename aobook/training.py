@@ -399,7 +399,8 @@ def _wind_rms(model, head, inputs, winds, index, device, start_frame):
         for start in range(0, len(index), _EVAL_BATCH):
             idx = index[start:start + _EVAL_BATCH]
             _, features = model(inputs[idx].to(device), return_features=True)
-            total += torch.sum((head(features[:, start_frame:]) - winds[idx, None].to(device)) ** 2).item()
+            total += torch.sum((head(features[:, start_frame:]) - _frames_from(winds[idx], start_frame).to(device))
+                               ** 2).item()
     return math.sqrt(total / (len(index) * (inputs.shape[1] - start_frame) * 2))
 
 
@@ -444,8 +445,14 @@ def _wind_head(model, regime, winds, inputs, seed, device):
         raise ValueError(f"regime {regime.name!r} has wind_weight = {regime.wind_weight}: pass winds, "
                          f"the (N, 2) wind vector of each training sequence in m/s")
     winds = _as_tensor(winds) / regime.wind_scale
-    if tuple(winds.shape) != (inputs.shape[0], 2):
-        raise ValueError(f"winds have shape {tuple(winds.shape)}; expected ({inputs.shape[0]}, 2)")
+    n, n_time = inputs.shape[:2]
+    if winds.dim() == 2 and tuple(winds.shape) == (n, 2):
+        winds = winds[:, None]                              # one wind for every frame of a sequence
+    elif winds.dim() == 3 and winds.shape[0] == n and winds.shape[1] >= n_time and winds.shape[2] == 2:
+        winds = winds[:, :n_time]                           # the wind of each input frame
+    else:
+        raise ValueError(f"winds have shape {tuple(winds.shape)}; expected ({n}, 2), or ({n}, T, 2) with "
+                         f"T >= the {n_time} input frames")
     if regime.wind_start_frame >= inputs.shape[1]:
         raise ValueError(f"wind_start_frame = {regime.wind_start_frame} must be below the "
                          f"{inputs.shape[1]} input frames, or the wind loss is empty")
@@ -455,6 +462,11 @@ def _wind_head(model, regime, winds, inputs, seed, device):
                             generator=torch.Generator().manual_seed(seed + 3))
         head.bias.zero_()
     return head, winds
+
+
+def _frames_from(winds, start_frame):
+    """The wind labels ``(batch, time, 2)`` from ``start_frame`` on; one label per sequence broadcasts."""
+    return winds if winds.shape[1] == 1 else winds[:, start_frame:]
 
 
 def _batch_loss(model, head, regime, x, y, winds, dropout_rng):
@@ -475,7 +487,7 @@ def _batch_loss(model, head, regime, x, y, winds, dropout_rng):
     else:
         loss = torch.mean(error**2)
     if head is not None:
-        wind_error = head(features[:, regime.wind_start_frame:]) - winds
+        wind_error = head(features[:, regime.wind_start_frame:]) - _frames_from(winds, regime.wind_start_frame)
         loss = loss + regime.wind_weight * torch.mean(wind_error**2)
     return loss
 
@@ -547,10 +559,12 @@ def train(model, inputs, targets, regime=None, seed=0, groups=None, checkpoint=N
     callback : callable, optional
         Called as ``callback(record)`` with each epoch's history record, after the
         checkpoint is written.
-    winds : array, shape (N, 2), optional
-        Wind vector ``(v_x, v_y)`` of each sequence in m/s (time-reversed copies carry
-        the opposite wind; :func:`aobook.datasets.training_winds`). Needed when
-        ``regime.wind_weight > 0``; the result then also holds the trained wind head.
+    winds : array, shape (N, 2) or (N, T, 2), optional
+        Wind vector ``(v_x, v_y)`` of each sequence in m/s, or of each of its frames
+        (``T`` at least the input frames; a wind that changes within the sequences).
+        Time-reversed copies carry the opposite wind (:func:`aobook.datasets.training_winds`).
+        Needed when ``regime.wind_weight > 0``; the result then also holds the trained
+        wind head.
 
     Returns
     -------
@@ -597,7 +611,7 @@ def train(model, inputs, targets, regime=None, seed=0, groups=None, checkpoint=N
         for start in batches:
             idx = order[start:start + regime.batch_size]
             loss = _batch_loss(model, head, regime, inputs[idx].to(device), targets[idx].to(device),
-                               None if head is None else winds[idx, None].to(device), run.dropout_rng)
+                               None if head is None else winds[idx].to(device), run.dropout_rng)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()

@@ -151,3 +151,49 @@ def test_a_set_with_vibrations_adds_the_lines_tilt_to_the_same_turbulence():
     rms_mas = 1e3 * np.sqrt(np.mean(tilt.mean(axis=-1) ** 2, axis=(0, 1)))
     assert rms_mas == pytest.approx([10.0, 5.0], rel=0.2)
     assert "vibrations" not in still.to_dict() and len(shaking.to_dict()["vibrations"]) == 2
+
+
+def test_a_set_with_several_layers_and_speed_changes():
+    """Layers and speed changes drawn per chunk: the first layer keeps the one-layer set's
+    wind, a one-direction chunk moves every layer along it, a changing chunk changes every
+    sequence's speed once; the labels are the Cn2-weighted wind of every frame, reversed
+    with time; several layers of the same total r0 give the one layer's slope variance."""
+    plain = ds.TrainingSetSpec(n_sequences=8, n_frames=6, chunk_sequences=2, seed=3)
+    layered = ds.TrainingSetSpec(n_sequences=8, n_frames=6, chunk_sequences=2, seed=3, layers_range=(2, 4),
+                                 one_direction_share=0.5, speed_change_share=0.5)
+    flows = ds._draw_flows(layered)
+    speeds, directions = ds._draw_winds(plain)
+    assert np.array_equal(np.concatenate([v[:, 0, 0] for _, v, _ in flows]), speeds)
+    assert np.array_equal(np.concatenate([d[:, 0, 0] for _, _, d in flows]), directions)
+    assert {len(f) for f, _, _ in flows} <= {2, 3, 4} and all(abs(f.sum() - 1) < 1e-12 for f, _, _ in flows)
+    one_direction = [bool(np.all(d == d[..., :1])) for _, _, d in flows]
+    changing = [bool(np.any(v != v[:, :1])) for _, v, _ in flows]
+    assert any(one_direction) and not all(one_direction) and any(changing) and not all(changing)
+    for _, v, _ in flows:                                     # at most one change per sequence
+        assert np.all(np.sum(np.diff(v[..., 0], axis=1) != 0, axis=1) <= 1)
+    winds = ds.training_winds(layered)
+    assert winds.shape == (16, 6, 2)
+    f, v, d = flows[0]
+    expected = np.sum(f * v * np.cos(np.deg2rad(d)), axis=-1)
+    np.testing.assert_allclose(winds[:2, :, 0], expected, rtol=1e-6)
+    np.testing.assert_array_equal(winds[8:, :-1], -winds[:8, -2::-1])      # the reversal moves t+1 -> t
+    slopes = ds.generate_slopes(CONFIG, layered, cache=False, progress=False)
+    assert slopes.shape == (8, 6, 72) and np.array_equal(slopes, ds.generate_slopes(CONFIG, layered, cache=False,
+                                                                                     progress=False))
+    # one layer without changes is the plain set (per-frame winds instead of one per sequence)
+    single = ds.TrainingSetSpec(n_sequences=8, n_frames=6, chunk_sequences=2, seed=3, layers_range=(1, 1))
+    np.testing.assert_array_equal(ds.generate_slopes(CONFIG, single, cache=False, progress=False),
+                                  ds.generate_slopes(CONFIG, plain, cache=False, progress=False))
+    # the total r0 fixes the slope variance however it is split among the layers (noise-free, 120 sequences)
+    config = CONFIG.replace(noise=False)
+    big = dict(n_sequences=120, n_frames=3, chunk_sequences=4, seed=7)
+    variance = {n: float(np.var(ds.generate_slopes(config, ds.TrainingSetSpec(**big, layers_range=(n, n)),
+                                                    cache=False, progress=False))) for n in (1, 3)}
+    assert variance[3] == pytest.approx(variance[1], rel=0.1)   # 2 % apart here
+    assert set(plain.to_dict()) == set(SPEC.to_dict())       # the older sets keep their cache keys
+    with pytest.raises(ValueError, match="layers_range"):
+        ds.TrainingSetSpec(layers_range=(0, 2))
+    with pytest.raises(ValueError, match="one_direction_share"):
+        ds.TrainingSetSpec(one_direction_share=0.5)
+    with pytest.raises(ValueError, match="speed_change_share"):
+        ds.TrainingSetSpec(speed_change_share=1.5)
