@@ -162,7 +162,8 @@ def test_a_wind_label_per_frame_trains_as_one_per_sequence_when_it_holds_still()
                                  wind_start_frame=2, wind_weight=1.0)
     per_frame = np.repeat(winds[:, None], inputs.shape[1] + 1, axis=1)     # one frame more than the inputs
     models = [LSTMPredictor((8,), n_slopes=16, residual=True, seed=1) for _ in range(2)]
-    runs = [train(m, inputs, targets, regime, seed=0, winds=w, progress=False) for m, w in zip(models, (winds, per_frame))]
+    runs = [train(m, inputs, targets, regime, seed=0, winds=w, progress=False)
+            for m, w in zip(models, (winds, per_frame))]
     assert torch.equal(models[0].fc.weight, models[1].fc.weight)
     assert runs[0].history[-1]["val_wind_rms_m_s"] == runs[1].history[-1]["val_wind_rms_m_s"]
     with pytest.raises(ValueError, match=r"T >= the 12 input frames"):
