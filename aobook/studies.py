@@ -331,6 +331,11 @@ _MAGNITUDES = tuple(float(m) for m in range(5, 15))
 #: The baselines of the paper's studies: every one of :data:`aobook.baselines.BASELINES`.
 _ALL_BASELINES = tuple(registry.BASELINES)
 
+#: The networks trained across conditions that every study of the default system runs
+#: (``data/weights/NAME.pt``): the generalist, and the same network and training set
+#: trained with the relative loss (``TrainingRegime.relative_loss``).
+GENERALISTS = ("generalist", "generalist-relative")
+
 
 def _means(scenario=None, kind="absolute", **loops):
     """The paper's mean WFEs of one scenario, one :class:`PaperValue` per loop (quantity = loop)."""
@@ -340,10 +345,10 @@ def _means(scenario=None, kind="absolute", **loops):
 STUDIES = {
     study.name: study for study in (
         Study("training-regime", "4.1", magnitude=10.0, r0=0.16, start_frame=12,
-              scenarios=(Scenario("15 m/s, 0 deg"),), generalists=("generalist",), baselines=_ALL_BASELINES,
+              scenarios=(Scenario("15 m/s, 0 deg"),), generalists=GENERALISTS, baselines=_ALL_BASELINES,
               paper=_means(delayed=253.9, mag10=244.3, **{"zero-delay": 243.4})),
         Study("guide-star-snr", "4.2", magnitude=6.0, r0=0.16, start_frame=30,
-              predictors=("mag10", "mag8", "noise-free"), generalists=("generalist",), slope_errors=True,
+              predictors=("mag10", "mag8", "noise-free"), generalists=GENERALISTS, slope_errors=True,
               n_sequences=500, n_fit=300,
               scenarios=tuple(Scenario(f"magnitude {m:g}", magnitude=m) for m in _MAGNITUDES)
               + (Scenario("noise-free WFS", noise=False),), baselines=_ALL_BASELINES,
@@ -358,7 +363,7 @@ STUDIES = {
         Study("varying-wind", "4.3", magnitude=6.0, r0=0.16, start_frame=20,
               scenarios=(Scenario("speed switching", speed_schedule=_SPEEDS),
                          Scenario("direction switching", direction_schedule=_DIRECTIONS)),
-              generalists=("generalist",), baselines=_ALL_BASELINES,
+              generalists=GENERALISTS, baselines=_ALL_BASELINES,
               quick={"n_sequences": 8, "n_frames": 100, "n_fit": 60, "baselines": REFERENCE_BASELINES,
                      "scenarios": ("speed switching", "direction switching")}),
         Study("multi-layer", "4.4", magnitude=6.0, r0=0.157, start_frame=20,
@@ -367,7 +372,7 @@ STUDIES = {
                          Scenario("35 layers", profile="eso35"),
                          Scenario("4 layers, one direction", profile="four-layer", same_direction=True),
                          Scenario("35 layers, one direction", profile="eso35", same_direction=True)),
-              generalists=("generalist",), baselines=_ALL_BASELINES,
+              generalists=GENERALISTS, baselines=_ALL_BASELINES,
               paper=(PaperValue("delayed", 167.9, "delayed", scenario="1 layer"),
                      *(PaperValue(name, value, "mag10", scenario=name) for name, value in (
                          ("35 layers", 166.4), ("4 layers", 164.6), ("1 layer", 161.9))),
@@ -378,7 +383,7 @@ STUDIES = {
                      "scenarios": ("1 layer", "4 layers", "35 layers", "4 layers, one direction",
                                    "35 layers, one direction")}),
         Study("two-frame-latency", "4.5", magnitude=6.0, r0=0.16, latency_frames=2, start_frame=30,
-              predictors=("mag10-2frame", "mag10 x2"), generalists=("generalist x2",),
+              predictors=("mag10-2frame", "mag10 x2"), generalists=tuple(f"{name} x2" for name in GENERALISTS),
               scenarios=(Scenario("15 m/s, 0 deg"),), baselines=_ALL_BASELINES,
               paper=_means(delayed=225.6, **{"mag10-2frame": 166.9, "mag10 x2": 174.4, "zero-delay": 157.1}),
               quick={"n_sequences": 8, "n_frames": 60, "n_fit": 60, "baselines": REFERENCE_BASELINES}),
@@ -1043,7 +1048,7 @@ CONDITION_L0 = (10.0, 50.0, 100.0)
 #: the profile ``multi-layer``'s).
 CONDITIONS = Study(
     "conditions", "1", magnitude=10.0, r0=0.16, start_frame=20, n_sequences=300, n_fit=300,
-    generalists=("generalist",),
+    generalists=GENERALISTS,
     scenarios=(Scenario("frozen flow"),)
     + tuple(Scenario(f"boiling {alpha:g}", boiling=alpha) for alpha in CONDITION_BOILING)
     + tuple(Scenario(f"boiling time {tau:g} s", boiling_time=tau) for tau in CONDITION_BOILING_TIMES)
@@ -1065,7 +1070,7 @@ GRID_R0 = (0.08, 0.12, 0.16, 0.22, 0.30)
 #: against the zero-delay loop, cell by cell.
 CONDITIONS_GRID = Study(
     "conditions-grid", "1", magnitude=10.0, r0=0.16, start_frame=20, n_sequences=150, n_fit=200,
-    generalists=("generalist",),
+    generalists=GENERALISTS,
     scenarios=tuple(Scenario(f"wind {v:g} m/s, r0 {r0:g} m", wind_speed=v, r0=r0) for v in GRID_WINDS
                     for r0 in GRID_R0),
     baselines=REFERENCE_BASELINES,
