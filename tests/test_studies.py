@@ -66,7 +66,7 @@ def test_the_conditions_study_moves_one_training_condition_at_a_time():
     cells = {(p.wind_speeds[0], p.r0): p for p in (s.layer_profile(grid.r0) for s in grid.scenarios)}
     assert set(cells) == {(v, r0) for v in studies.GRID_WINDS for r0 in studies.GRID_R0} and len(grid.scenarios) == 25
     assert all(p.n_layers == 1 and p.L0 == 25.0 and not p.boils for p in cells.values())
-    assert grid.networks() == ("mag10", "generalist") and grid.quick_run().n_sequences < grid.n_sequences
+    assert grid.networks() == ("mag10", *studies.GENERALISTS) and grid.quick_run().n_sequences < grid.n_sequences
     # the fields added to Scenario are recorded only where set: older entries still match
     assert set(studies.Scenario("x").definition()).isdisjoint({"boiling", "boiling_time", "r0", "L0"})
     assert studies.Scenario("x", r0=0.1, L0=50.0).definition()["r0"] == 0.1
@@ -110,9 +110,10 @@ def test_reproduce_writes_resumes_and_matches(tmp_path, monkeypatch):
     record = studies.reproduce(study, save=save, progress=False)
     assert set(record["scenarios"]) == {"speed switching", "direction switching"}
     result = record["scenarios"]["direction switching"]
-    assert set(result["loops"]) == {"zero-delay", "delayed", "mag10", "generalist", "wind-known linear",
+    assert set(result["loops"]) == {"zero-delay", "delayed", "mag10", *studies.GENERALISTS, "wind-known linear",
                                     "wind-blind linear"}
     assert result["identities"]["generalist"]["weights"]["path"] == "data/weights/generalist.pt"
+    assert result["identities"]["generalist-relative"]["weights"]["path"] == "data/weights/generalist-relative.pt"
     assert len(result["wind_direction_per_frame"]) == 40 and result["wind_speed_per_frame"] is None
     assert len(result["loops"]["mag10"]["per_frame_mean_nm"]) == 40
     assert result["identities"]["mag10"]["weights"]["path"] == "data/weights/mag10.pt"
@@ -132,11 +133,13 @@ def test_reproduce_writes_resumes_and_matches(tmp_path, monkeypatch):
 
 def test_generalists_join_the_default_systems_studies_without_changing_their_protocol():
     study = studies.STUDIES["two-frame-latency"]
-    assert study.networks() == ("mag10-2frame", "mag10 x2", "generalist x2")
-    assert study.loops()[:3] == study.networks() and study.loops()[3:] == study.baselines
+    assert study.networks() == ("mag10-2frame", "mag10 x2", "generalist x2", "generalist-relative x2")
+    assert study.loops()[:4] == study.networks() and study.loops()[4:] == study.baselines
     assert study.weights_paths()["generalist x2"] == studies.DATA / "weights" / "generalist.pt"
+    assert study.weights_paths()["generalist-relative x2"] == studies.DATA / "weights" / "generalist-relative.pt"
     without = dataclasses.replace(study, generalists=())
-    assert "generalists" not in without.to_dict() and study.to_dict()["generalists"] == ["generalist x2"]
+    assert "generalists" not in without.to_dict()
+    assert study.to_dict()["generalists"] == ["generalist x2", "generalist-relative x2"]
     assert study.protocol() == without.protocol()      # the stored loops of the study's own networks still hold
     paper = study.on("paper")                           # trained on the default system only
     assert paper.generalists == () and set(paper.weights_paths()) == {"mag10-2frame", "mag10 x2"}
@@ -176,7 +179,7 @@ def test_every_baseline_of_a_study_is_fitted_and_scored(tmp_path, monkeypatch):
     assert len(fitted["frozen flow"].metadata["selection"]) == 12
     record = studies.reproduce(study, save=tmp_path / "all.json", progress=False)
     entry = record["scenarios"]["15 m/s, 0 deg"]
-    assert set(entry["loops"]) == {"zero-delay", "delayed", "mag10", "generalist", *baselines.BASELINES}
+    assert set(entry["loops"]) == {"zero-delay", "delayed", "mag10", *studies.GENERALISTS, *baselines.BASELINES}
     assert entry["identities"]["wind-blind EOF"]["constants"] == {"n_modes": [50, 100, 200, 400]}
     json.dumps(record)
     with pytest.raises(ValueError, match="'oracle' unknown"):
