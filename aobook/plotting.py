@@ -41,9 +41,9 @@ __all__ = [
 
 #: Colour of each correction loop (Okabe-Ito palette). ``linear`` is for the linear
 #: predictors of the early chapters, ``two-step`` for the LSTM applied twice,
-#: ``generalist`` for the network trained across conditions, the last three for the
-#: filters the telemetry study fits on a run's own slopes; each
-#: baseline of :data:`aobook.baselines.BASELINES` has its own style there.
+#: ``generalist`` for the network trained across conditions (``generalist-relative`` with
+#: the relative loss), the last three for the filters the telemetry study fits on a run's
+#: own slopes; each baseline of :data:`aobook.baselines.BASELINES` has its own style there.
 LOOP_COLORS = {
     "zero-delay": "#0072B2",   # blue
     "delayed": "#D55E00",      # vermillion
@@ -51,6 +51,7 @@ LOOP_COLORS = {
     "linear": "#CC79A7",       # reddish purple
     "two-step": "#E69F00",     # orange
     "generalist": "#E69F00",   # orange too: no figure shows both
+    "generalist-relative": "#882255",  # wine (Tol): the generalist trained with the relative loss
     "open-loop": "#7F7F7F",    # grey: the uncorrected phase
     "telemetry-lmmse": "#AA4499",  # purple (Tol)
     "sliding-lmmse": "#44AA99",    # teal (Tol)
@@ -65,6 +66,7 @@ LOOP_LINESTYLES = {
     "linear": "-.",
     "two-step": ":",
     "generalist": "-",
+    "generalist-relative": "-.",
     "open-loop": "-",
     "telemetry-lmmse": "-",
     "sliding-lmmse": "-.",
@@ -79,6 +81,7 @@ LOOP_LABELS = {
     "linear": "predictive (linear)",
     "two-step": "two-step LSTM",
     "generalist": "LSTM generalist",
+    "generalist-relative": "LSTM generalist, relative loss",
     "open-loop": "uncorrected",
     "telemetry-lmmse": "LMMSE on the run's first T s",
     "sliding-lmmse": "LMMSE on a sliding window",
