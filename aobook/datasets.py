@@ -238,11 +238,8 @@ def _draw_flows(spec):
 
 def _chunk_profile(spec, r0, boiling, fractions):
     """The layer profile of one chunk (its winds are given per sequence and frame)."""
-    if len(fractions) == 1:
-        return single_layer(r0, spec.L0, boiling=boiling)
     n = len(fractions)
-    return LayerProfile(r0, spec.L0, tuple(fractions / fractions.sum()), (0.0,) * n, (0.0,) * n, (0.0,) * n,
-                        boiling=boiling)
+    return LayerProfile(r0, spec.L0, tuple(fractions), (0.0,) * n, (0.0,) * n, (0.0,) * n, boiling=boiling)
 
 
 def training_conditions(spec):
