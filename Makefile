@@ -113,7 +113,7 @@ test: venv
 	@mkdir -p $(BUILD) && : > $(TIMINGS)
 	@echo "make test: AOBOOK_QUICK=$$AOBOOK_QUICK"
 	@$(TIMED) "toc check" $(BIN)/python tools/myst_project.py check
-	@$(TIMED) "unit tests" $(BIN)/python -m pytest tests -q --durations=10 \
+	@$(TIMED) "unit tests (pytest-xdist, one worker per core)" $(BIN)/python -m pytest tests -q -n auto --durations=10 \
 	  --ignore=tests/test_browser.py --ignore=tests/test_reproducible.py --ignore=tests/test_lab.py
 	@$(TIMED) "chapters executed (tools/execute_chapters.py; AOBOOK_TWICE=$$AOBOOK_TWICE)" \
 	  env AOBOOK_EXECUTED=$(CURDIR)/$(EXECUTED) tests/run_chapters.sh
@@ -130,7 +130,7 @@ test: venv
 	@echo "make test: all steps passed"
 
 test-unit: venv
-	$(BIN)/python -m pytest tests -q --ignore=tests/test_browser.py --ignore=tests/test_reproducible.py \
+	$(BIN)/python -m pytest tests -q -n auto --ignore=tests/test_browser.py --ignore=tests/test_reproducible.py \
 	  --ignore=tests/test_lab.py
 
 # test-chapters executes the chapters into $(EXECUTED); test-myst and test-sphinx

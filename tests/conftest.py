@@ -1,7 +1,20 @@
-"""Shared pytest options and fixtures: slow statistical checks run only with ``--runslow``."""
+"""Shared pytest options and fixtures: slow statistical checks run only with ``--runslow``.
 
-import pytest
-import torch
+Under pytest-xdist (``make test`` runs ``pytest -n auto``) each worker takes its share of
+the cores as its thread count (OpenMP, that is torch, and the BLAS libraries), set before
+torch loads, unless ``OMP_NUM_THREADS`` is set already: workers that each run a team of
+threads as wide as the machine wait on one another at every operation.
+"""
+
+import os
+
+_WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
+if _WORKERS > 1 and not os.environ.get("OMP_NUM_THREADS"):
+    for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[_name] = str(max(1, len(os.sched_getaffinity(0)) // _WORKERS))
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -14,15 +14,23 @@ outputs instead of executing the chapters again::
     use) in an empty temporary folder, and write ``OUT/<slug>.ipynb`` with its outputs
     and ``OUT/manifest.json``. Chapters run side by side, ``--jobs`` at a time (default:
     ``$AOBOOK_JOBS`` or the usable cores), longest first (by the previous run's times
-    where OUT holds them). Thread settings are left alone: ``OMP_NUM_THREADS=1`` changes
-    some chapters' figures. A cell that raises (unless tagged ``raises-exception``) stops its
+    where OUT holds them). Each kernel gets its share of the cores as its thread count
+    (``OMP_NUM_THREADS`` and the BLAS libraries' counts: the usable cores over ``--jobs``,
+    unless ``OMP_NUM_THREADS`` is set already): two kernels of two torch threads each on
+    two cores take twice as long as two of one thread. The manifest records the count. A
+    cell that raises (unless tagged ``raises-exception``) stops its
     chapter and fails the run; the report names the chapter, the cell, its line in the
     ``.md`` and the traceback. The kernels inherit this process's environment, so
     ``AOBOOK_QUICK`` reaches every chapter; the manifest records it. With ``--twice``
-    (or ``AOBOOK_TWICE=1``) every chapter is also executed a second time, independently,
-    and a code cell whose figures differ between the two executions fails the run (an
-    unseeded random draw; ``tests/test_reproducible.py``'s ``NONDETERMINISTIC`` lists
-    the chapters exempt).
+    (or ``AOBOOK_TWICE=1``) every chapter is also executed a second time, in a fresh
+    kernel, once every first execution has started (longest first by the first
+    executions' times), and a code cell whose figures
+    differ between the two executions fails the run (an unseeded random draw;
+    ``tests/test_reproducible.py``'s ``NONDETERMINISTIC`` lists the chapters exempt).
+    The second executions read the slope caches (``aobook.datasets.cache_dir``) that the
+    first ones wrote, which are keyed by every setting of their draws, seed included (the
+    unit tests check that a seed gives the same slopes): they test the chapters' own code
+    and draws, at a fraction of the cost.
 ``myst-cache``
     Write the outputs as mystmd's execution cache (``DEST/<key>.ipynb``, the format of
     myst-execute in jupyter-book 2.1.7): ``jupyter-book build --execute`` then adds the
@@ -214,33 +222,46 @@ def nondeterministic_chapters():
 
 
 async def execute_all(chapters, notebooks, out, jobs, timeout, twice=False):
-    """Execute the chapters, ``jobs`` at a time; with ``twice``, each one a second time too
-    (on a copy), comparing their figures."""
-    semaphore = asyncio.Semaphore(jobs)
+    """Execute the chapters, ``jobs`` at a time, in the order given; with ``twice``, each
+    one a second time too (on a copy), comparing their figures.
+
+    The second executions start once every first one has started, longest first by the
+    first executions' times (those still running last), so that they find the caches the
+    first ones wrote and the last to finish does not start late.
+    """
     results, seconds, errors = {}, {}, {}
     copies = {c: copy.deepcopy(notebooks[c]) for c in chapters} if twice else {}
+    first, second = list(chapters), list(chapters) if twice else []
     start_all = time.monotonic()
 
     async def one(chapter, run):
         nb = notebooks[chapter] if run == 0 else copies[chapter]
         label = chapter if run == 0 else f"{chapter} (second execution)"
-        async with semaphore:
-            start = time.monotonic()
-            print(f"execute_chapters: start   {label}", flush=True)
-            try:
-                await execute_chapter(chapter, nb, timeout)
-                error = None
-            except ChapterFailed as failure:
-                error = str(failure)
-            seconds[chapter, run] = time.monotonic() - start
+        start = time.monotonic()
+        print(f"execute_chapters: start   {label}", flush=True)
+        try:
+            await execute_chapter(chapter, nb, timeout)
+            error = None
+        except ChapterFailed as failure:
+            error = str(failure)
+        seconds[chapter, run] = time.monotonic() - start
         errors[chapter, run] = error
         status = "ok" if error is None else "FAILED"
         print(f"execute_chapters: {status:7} {label}, {len(code_cells(nb))} code cells, "
               f"{seconds[chapter, run]:.1f} s (at {time.monotonic() - start_all:.0f} s)",
               flush=True)
 
-    runs = [(chapter, run) for chapter in chapters for run in ((0, 1) if twice else (0,))]
-    await asyncio.gather(*(one(chapter, run) for chapter, run in runs))
+    async def worker():
+        while first or second:
+            if first:
+                chapter, run = first.pop(0), 0
+            else:
+                chapter = max(second, key=lambda c: seconds.get((c, 0), -1.0))
+                second.remove(chapter)
+                run = 1
+            await one(chapter, run)
+
+    await asyncio.gather(*(worker() for _ in range(jobs)))
     allowed = nondeterministic_chapters() if twice else set()
     for chapter in chapters:
         nb = notebooks[chapter]
@@ -298,6 +319,23 @@ def usable_cores():
         return os.cpu_count() or 1
 
 
+#: The thread counts a kernel inherits: OpenMP (torch, numba), OpenBLAS, MKL.
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def share_threads(jobs):
+    """Give each of ``jobs`` kernels its share of the usable cores as its thread count.
+
+    Sets :data:`THREAD_VARIABLES` in this process's environment, which every kernel
+    inherits, unless ``OMP_NUM_THREADS`` is set already (then nothing changes). Returns
+    the kernels' ``OMP_NUM_THREADS``.
+    """
+    if not os.environ.get("OMP_NUM_THREADS"):
+        for name in THREAD_VARIABLES:
+            os.environ[name] = str(max(1, usable_cores() // jobs))
+    return os.environ["OMP_NUM_THREADS"]
+
+
 def cmd_run(args):
     project = myst_project.load()
     chapters = ([resolve_chapter(c) for c in args.chapters] if args.chapters
@@ -311,6 +349,7 @@ def cmd_run(args):
     os.environ["PATH"] = os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", "")
     quick = os.environ.get("AOBOOK_QUICK")
     jobs = max(1, min(args.jobs or usable_cores(), len(chapters)))
+    threads = share_threads(jobs)
     # Read as the Sphinx book reads them (its MyST extensions decide which fences are
     # top-level code cells); the cache writers check that the builds read the same cells.
     md_config = SphinxReader(project).md_config
@@ -323,7 +362,7 @@ def cmd_run(args):
     order = sorted(chapters, key=lambda c: (-previous.get(c, float("inf")),
                                             -sum(len(cell.source) for cell in code_cells(notebooks[c]))))
     print(f"execute_chapters: {len(chapters)} chapters{', each twice' if args.twice else ''}, "
-          f"{jobs} at a time, "
+          f"{jobs} at a time, {threads} thread(s) each, "
           f"AOBOOK_QUICK={quick}, kernel {KERNEL} ({sys.executable}), into {out}", flush=True)
     start = time.monotonic()
     results = asyncio.run(execute_all(order, notebooks, out, jobs, args.timeout, args.twice))
@@ -332,7 +371,7 @@ def cmd_run(args):
         results[chapter]["sha256"] = digests[chapter]  # of the text that was executed
     wall = time.monotonic() - start
     manifest = {"AOBOOK_QUICK": quick, "kernel": KERNEL, "python": sys.executable,
-                "executed_twice": bool(args.twice),
+                "executed_twice": bool(args.twice), "threads_per_kernel": threads,
                 "wall_seconds": round(wall, 1), "chapters": results}
     failed = [c for c, r in results.items() if r["error"]]
     name = MANIFEST + ".partial" if failed else MANIFEST
