@@ -156,6 +156,27 @@ class TrainingSetSpec:
         """Whether the set has several layers or changing winds (per-frame wind labels)."""
         return self.layers_range is not None or self.speed_change_share > 0.0
 
+    @classmethod
+    def from_dict(cls, record):
+        """The spec that a record of :meth:`to_dict` describes, also after a JSON round trip.
+
+        Lists become tuples and vibration records :class:`~aobook.long_runs.Vibration`
+        objects, so that ``TrainingSetSpec.from_dict(json.loads(json.dumps(spec.to_dict())))``
+        equals ``spec``; the fields a record lacks take their defaults.
+
+        Parameters
+        ----------
+        record : dict
+            Field names and values, e.g. a network's ``metadata["config"]["training_set"]``.
+        """
+        from aobook.long_runs import Vibration
+
+        fields = {k: tuple(v) if isinstance(v, list) else v for k, v in record.items()}
+        if "vibrations" in fields:
+            fields["vibrations"] = tuple(v if isinstance(v, Vibration) else Vibration(**v)
+                                         for v in fields["vibrations"])
+        return cls(**fields)
+
     def to_dict(self):
         """The fields as a dictionary, without those left at their defaults that older sets lacked.
 

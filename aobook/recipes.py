@@ -268,8 +268,7 @@ def data_efficiency(save, sizes=(100, 300, 1000, 3000, 10000), weights=None, min
     weights = Path(weights) if weights is not None else DATA / "weights" / "mag10.pt"
     shipped, meta = load_predictor(weights, expected={"n_slopes": n_slopes(SystemConfig(magnitude=10.0))})
     config = SystemConfig(**meta["config"]["system"])
-    spec = TrainingSetSpec(**{k: tuple(v) if isinstance(v, list) else v
-                              for k, v in meta["config"]["training_set"].items()})
+    spec = TrainingSetSpec.from_dict(meta["config"]["training_set"])
     sizes = sorted({int(n) for n in sizes})
     if not sizes or sizes[0] < 10 or sizes[-1] >= spec.n_sequences:
         raise ValueError(f"sizes = {sizes!r} must be integers in [10, {spec.n_sequences}) (the full set is the "

@@ -74,6 +74,21 @@ def test_cache_is_atomic_and_resumes(tmp_path, monkeypatch):
     assert calls["n"] == 11 and np.array_equal(again, reference)
 
 
+def test_a_spec_is_rebuilt_from_its_json_record():
+    import json
+
+    from aobook.long_runs import Vibration
+
+    spec = ds.TrainingSetSpec(n_sequences=64, seed=3, wind_speed_range=(5.0, 25.0), magnitude_range=(5.0, 14.0),
+                              layers_range=(1, 4), one_direction_share=0.5,
+                              vibrations=(Vibration(15.0, 10.0, 0.0),))
+    record = json.loads(json.dumps(spec.to_dict()))
+    assert ds.TrainingSetSpec.from_dict(record) == spec
+    assert ds.TrainingSetSpec.from_dict({"n_sequences": 8}) == ds.TrainingSetSpec(n_sequences=8)
+    with pytest.raises(TypeError, match="rate"):
+        ds.TrainingSetSpec.from_dict({"rate": 1.0})
+
+
 def test_bad_spec_names_the_parameter():
     with pytest.raises(ValueError, match="n_frames"):
         ds.TrainingSetSpec(n_frames=2)
