@@ -105,8 +105,10 @@ lab: venv
 # the Sphinx book from a jupyter-cache. Each build refuses a chapter whose code matches
 # no stored execution. So the two builds' figures are the same bytes by construction;
 # with AOBOOK_TWICE=1 (the default of `make test`; AOBOOK_TWICE=0 skips it) every
-# chapter is executed a second time, independently, and a figure that differs (an
-# unseeded random draw) fails the step, naming the chapter and the cell.
+# chapter is executed a second time, in a fresh kernel after the first executions (it
+# reads the slope caches they wrote, keyed by seed), and a figure that differs (an
+# unseeded random draw) fails the step, naming the chapter and the cell. Each kernel
+# runs on its share of the cores (OMP_NUM_THREADS), as each pytest-xdist worker does.
 test: export AOBOOK_QUICK := 1
 test: export AOBOOK_TWICE ?= 1
 test: venv

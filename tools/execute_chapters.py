@@ -319,7 +319,7 @@ def usable_cores():
         return os.cpu_count() or 1
 
 
-#: The thread counts a kernel inherits: OpenMP (torch, numba), OpenBLAS, MKL.
+#: The thread counts a kernel inherits: OpenMP (torch's intra-op threads), OpenBLAS, MKL.
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
