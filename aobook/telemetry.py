@@ -268,7 +268,7 @@ class TelemetryStudy:
 
     def quick_run(self):
         """The book's quick mode: its first scenario, two short runs."""
-        changes = {"n_runs": 2, "tune_runs": 1, "duration_s": 12.0, "score_from_s": 6.0, "n_fit": 60,
+        changes = {"n_runs": 2, "tune_runs": 1, "duration_s": 8.0, "score_from_s": 4.0, "n_fit": 60,
                    "fit_seconds": (0.5, 1.0, 3.0),
                    "sliding": {"window_s": (3.0,), "refit_s": (1.0,), "histories": (2,), "ridges": (1e-2,)},
                    "rls": {"n_history": 2, "forgetting": (0.9998,), "ridges": (1e3,)},
