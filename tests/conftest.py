@@ -10,8 +10,10 @@ import os
 
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
 if _WORKERS > 1 and not os.environ.get("OMP_NUM_THREADS"):
+    # the cores this process may use (os.sched_getaffinity is Linux-only)
+    _CORES = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[_name] = str(max(1, len(os.sched_getaffinity(0)) // _WORKERS))
+        os.environ[_name] = str(max(1, _CORES // _WORKERS))
 
 import pytest  # noqa: E402
 import torch  # noqa: E402
